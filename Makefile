@@ -1,0 +1,56 @@
+# TU-3 Follow. `make demo` and `make test` each set up .venv if needed, install, and run.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+SHARED  ?= ../shared
+OUT     ?= out
+
+.PHONY: demo test lint typecheck unit bench train install clean peers-opencv
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip wheel setuptools
+
+# Everything a developer machine needs: runtime, dev tools, training (CPU torch from local disk),
+# then the OpenCV swap for the peer trackers (see README, "OpenCV and the peer trackers").
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e '.[dev,train]'
+	$(MAKE) --no-print-directory peers-opencv
+	touch $(STAMP)
+
+install: $(STAMP)
+
+# KCF, CSRT, MIL, MOSSE and MedianFlow live only in opencv-contrib-python-headless. Both wheels
+# install the same `cv2` package, so the contrib build replaces the plain one (same version) rather
+# than sitting beside it. The Pi keeps the plain wheel: BOBBY2 and NanoTrack need only core OpenCV.
+peers-opencv: | $(BIN)/python
+	@ver=$$($(BIN)/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))" 2>/dev/null); \
+	if [ -n "$$ver" ]; then \
+	  $(BIN)/pip uninstall -q -y opencv-python-headless && \
+	  $(BIN)/pip install -q --no-deps "opencv-contrib-python-headless==$$ver"; \
+	fi
+	@$(BIN)/python -c "import cv2; assert hasattr(cv2, 'TrackerCSRT'), 'opencv contrib missing'; print('OpenCV', cv2.__version__, 'with contrib trackers')"
+
+demo: $(STAMP)
+	$(BIN)/tu3-follow sim --demo --out $(OUT)/demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check app drivers tracker sim_harness tests
+
+typecheck: $(STAMP)
+	$(BIN)/mypy app drivers tracker sim_harness
+
+unit: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider
+
+test: lint typecheck unit
+
+bench: $(STAMP)
+	$(BIN)/tu3-follow bench --dataset $(SHARED)/data/sot --trackers bobby2,bobby2-int8,nano,csrt --json $(OUT)/bench.json
+
+train: $(STAMP)
+	$(BIN)/tu3-follow train --config pi --data $(SHARED)/data/sot --extra $(SHARED)/data/sot_extra --out runs/pi
+
+clean:
+	rm -rf $(VENV) $(OUT) build *.egg-info

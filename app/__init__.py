@@ -1,0 +1,1 @@
+"""The flight application: smoother, controller, safety supervisor, telemetry, service and CLI."""

@@ -1,0 +1,71 @@
+"""`tu3-follow`: one console command, one subcommand per job.
+
+Each subcommand lives in the module that owns the job and exposes two functions:
+`add_arguments(parser)` and `run(args) -> int`. Modules are imported only to build their parser,
+so they must stay import-light (no torch, no sessions opened at import time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+
+#: name -> (module, one-line help). The order is the order `--help` shows.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("app.service", "run the follow service on the vehicle (camera, tracker, link)"),
+    "sim": ("sim_harness.cli", "fly the app against the mock vehicle on footage or a procedural scene"),
+    "replay": ("app.replay", "re-run a recorded flight through tracker, smoother and controller"),
+    "eval": ("tracker.evaluation", "score trackers on GOT-10k / OTB / UAV123 footage"),
+    "bench": ("tracker.bench", "per-stage timing of trackers at 1 and 2 threads"),
+    "train": ("tracker.training.cli", "train BOBBY2 (needs the 'train' extra: torch)"),
+    "export": ("tracker.training.export", "export a trained BOBBY2 checkpoint to ONNX (fp32 and int8)"),
+    "experiment": ("tracker.experiments", "the BOBBY2 paper's experiments (buffer distractors, frame dropping)"),
+    "gcs": ("app.gcs", "ground-station commands: follow, stop, watch, ui"),
+    "doctor": ("app.doctor", "check camera, link and model before a flight"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="tu3-follow",
+        description="TU-3 Follow: see a person or vehicle and follow it with an ArduPilot quadrotor.",
+    )
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not module_name.startswith(exc.name):
+                raise
+            p = sub.add_parser(name, help=f"{help_text} [not built yet]")
+            p.set_defaults(_missing=module_name)
+            continue
+        p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip())
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2) if args.verbose else logging.INFO
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if getattr(args, "_missing", None):
+        print(f"tu3-follow {args.command}: {args._missing} is not part of this build yet", file=sys.stderr)
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
