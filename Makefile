@@ -26,9 +26,9 @@ install: $(STAMP)
 # than sitting beside it. The Pi keeps the plain wheel: BOBBY2 and NanoTrack need only core OpenCV.
 peers-opencv: | $(BIN)/python
 	@ver=$$($(BIN)/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))" 2>/dev/null); \
-	if [ -n "$$ver" ]; then \
+	if [ -n "$$ver" ] && [ "$$ver" != "none" ]; then \
 	  $(BIN)/pip uninstall -q -y opencv-python-headless && \
-	  $(BIN)/pip install -q --no-deps "opencv-contrib-python-headless==$$ver"; \
+	  $(BIN)/pip install -q --no-deps --force-reinstall "opencv-contrib-python-headless==$$ver"; \
 	fi
 	@$(BIN)/python -c "import cv2; assert hasattr(cv2, 'TrackerCSRT'), 'opencv contrib missing'; print('OpenCV', cv2.__version__, 'with contrib trackers')"
 
