@@ -3,6 +3,6 @@
 This package knows nothing of MAVLink or the vehicle; it turns BGR frames into boxes.
 """
 
-from tracker.base import NullTracker, Tracker, TrackerError, TrackResult
+from tracker.base import NullTracker, Tracker, TrackerError, TrackerUnavailable, TrackResult
 
-__all__ = ["NullTracker", "Tracker", "TrackerError", "TrackResult"]
+__all__ = ["NullTracker", "Tracker", "TrackerError", "TrackerUnavailable", "TrackResult"]

@@ -20,6 +20,10 @@ class TrackerError(Exception):
     """A tracker could not be built or was used wrongly (bad frame, bad box, not initialised)."""
 
 
+class TrackerUnavailable(TrackerError):
+    """A tracker cannot be built here (missing module or model file); the message says why."""
+
+
 @dataclass(frozen=True, slots=True)
 class TrackResult:
     """What a tracker says about one frame.
