@@ -1,0 +1,87 @@
+"""Trackers by name: the one place the CLI, eval, bench, app and harness get a tracker from.
+
+`build_tracker("csrt")` returns a ready `Tracker` or raises `TrackerUnavailable` with the reason (missing
+OpenCV contrib module, missing model file, unknown name): callers report it, never drop it silently.
+The BOBBY2 names are delegated lazily to ``tracker.bobby2.build_bobby2`` so that importing the registry
+stays cheap and works before that package exists.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+from pathlib import Path
+
+from tracker.base import NullTracker, Tracker, TrackerUnavailable
+
+log = logging.getLogger(__name__)
+
+OPENCV_PEERS = ("kcf", "csrt", "mil", "mosse", "medianflow")
+BOBBY2_NAMES = ("bobby2", "bobby2-int8", "bobby2-paper")
+TRACKER_NAMES: tuple[str, ...] = (*OPENCV_PEERS, "nano", "null", *BOBBY2_NAMES)
+
+#: Environment variable overriding the NanoTrack v2 model folder.
+NANO_DIR_ENV = "TU3_NANOTRACK_DIR"
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+
+def default_nano_dir() -> Path:
+    """``$TU3_NANOTRACK_DIR`` if set, else ``../shared/peers/nanotrack/v2`` beside the project root."""
+    env = os.environ.get(NANO_DIR_ENV)
+    if env:
+        return Path(env).expanduser()
+    return PROJECT_ROOT.parent / "shared" / "peers" / "nanotrack" / "v2"
+
+
+def parse_names(text: str) -> list[str]:
+    """Split a ``kcf,csrt,nano`` list, keeping order and dropping duplicates and blanks."""
+    names: list[str] = []
+    for part in text.split(","):
+        name = part.strip().lower()
+        if name and name not in names:
+            names.append(name)
+    return names
+
+
+def set_opencv_threads(threads: int) -> None:
+    """OpenCV's thread pool is process-wide: the last tracker built decides it for all OpenCV peers."""
+    import cv2
+
+    cv2.setNumThreads(threads)
+
+
+def build_tracker(name: str, *, threads: int = 1, nano_dir: Path | None = None) -> Tracker:
+    """Build the tracker called `name` (see `TRACKER_NAMES`) using `threads` CPU threads."""
+    key = name.strip().lower()
+    if threads < 1:
+        raise TrackerUnavailable(f"{name}: threads must be >= 1, got {threads}")
+    if key == "null":
+        return NullTracker()
+    if key in OPENCV_PEERS:
+        from tracker import peers
+
+        set_opencv_threads(threads)
+        return peers.build_opencv_peer(key)
+    if key == "nano":
+        from tracker import peers
+
+        set_opencv_threads(threads)
+        return peers.build_nano(Path(nano_dir) if nano_dir is not None else default_nano_dir())
+    if key in BOBBY2_NAMES:
+        return _build_bobby2(key, threads)
+    raise TrackerUnavailable(f"{name}: unknown tracker (known: {', '.join(TRACKER_NAMES)})")
+
+
+def _build_bobby2(variant: str, threads: int) -> Tracker:
+    try:
+        module = importlib.import_module("tracker.bobby2")
+    except ModuleNotFoundError as exc:
+        if exc.name not in ("tracker.bobby2",):
+            raise
+        raise TrackerUnavailable(f"{variant}: the BOBBY2 runtime (tracker/bobby2/) is not built yet") from exc
+    build = getattr(module, "build_bobby2", None)
+    if build is None:
+        raise TrackerUnavailable(f"{variant}: tracker.bobby2 has no build_bobby2() yet")
+    tracker: Tracker = build(variant, threads=threads)
+    return tracker
