@@ -1,0 +1,356 @@
+"""The one TOML config of the flight app: typed, frozen, validated on load.
+
+Two parts: `[machine]` (this airframe's devices and links: camera, MAVLink URL, vehicle id, record
+dir, signing key) and the algorithm part (`[tracker]`, `[smoother]`, `[controller]`, `[safety]`,
+`[telemetry]`). Every key has a default (see `app/default_config.toml`, shipped with the package and
+kept identical to these defaults by a test); a file only lists what it changes. Unknown keys, wrong
+types and out-of-range values raise `ConfigError` naming the key, e.g.
+``controller.max_yaw_rate: must be in (0, 3.0], got 9``.
+
+Ranges live next to each field (`field(metadata=...)`), so one generic loader validates all sections
+and `AppConfig.with_value("controller.yaw_kp", 1.5)` (the ground station's "set" command) goes
+through exactly the same checks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, TypeVar, get_type_hints
+
+from app.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def _rng(lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> dict[str, Any]:
+    return {"range": (lo, hi, lo_open, hi_open)}
+
+
+def _choice(*values: str) -> dict[str, Any]:
+    return {"choices": values}
+
+
+# ----------------------------------------------------------------------------------------- sections
+@dataclass(frozen=True, slots=True)
+class ZenohConfig:
+    """How this vehicle's zenoh session connects. Default: a peer listening on loopback only, no scouting.
+
+    A fleet uses a router (zenohd) instead: `mode = "client"` (or peer) and `connect = ["tcp/host:7447"]`.
+    TLS and access control are zenoh's own config: point `config_file` at a zenoh JSON5 file with e.g.
+    ``transport.link.tls.root_ca_certificate``, ``listen_certificate``, ``listen_private_key``,
+    ``enable_mtls`` and an ``access_control`` block; endpoints then use ``tls/host:port``. The keys
+    below are applied on top of that file.
+    """
+
+    mode: str = field(default="peer", metadata=_choice("peer", "client", "router"))
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    config_file: str = ""  # optional zenoh JSON5 file (TLS, access control); "" = none
+
+
+@dataclass(frozen=True, slots=True)
+class MachineConfig:
+    """This airframe: devices, links, identity. Never tuned in flight."""
+
+    vehicle_id: str = "tu3-01"
+    camera: str = "/dev/video0"  # V4L2 device, video file or GOT-10k-layout image folder
+    camera_width: int = field(default=640, metadata=_rng(16, 7680))
+    camera_height: int = field(default=480, metadata=_rng(16, 4320))
+    camera_fps: float = field(default=30.0, metadata=_rng(0, 240, lo_open=True))
+    link: str = "udpin:127.0.0.1:14551"  # any pymavlink URL: /dev/serial0,921600  udpin:0.0.0.0:14550 ...
+    source_system: int = field(default=1, metadata=_rng(1, 255))  # same system as the autopilot
+    source_component: int = field(default=100, metadata=_rng(1, 255))  # MAV_COMP_ID_CAMERA: QGC tracking UI
+    target_system: int = field(default=1, metadata=_rng(1, 255))
+    target_component: int = field(default=1, metadata=_rng(0, 255))
+    signing_key: str = ""  # path to a MAVLink 2 signing key file; "" = unsigned
+    record_dir: str = ""  # flight recordings go here; "" = do not record
+    zenoh: ZenohConfig = ZenohConfig()
+
+
+@dataclass(frozen=True, slots=True)
+class TrackerConfig:
+    """Which tracker runs and with how many threads; `params` passes tracker-specific keys through."""
+
+    name: str = "bobby2"
+    threads: int = field(default=1, metadata=_rng(1, 8))
+    model: str = ""  # model file; "" = the tracker's packaged default
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class SmootherConfig:
+    """Kalman smoother on box centre and size (normalised); camera geometry for bearing/elevation.
+
+    Defaults measured on ../shared/data/sot ground truth with noise and gaps (see app/smoother.py).
+    `hfov_deg` 65: the ELP USB webcams with the common 3.6 mm lens are 60-70 deg horizontally; measure
+    yours (a checkerboard or a known-width object at known distance) and set it.
+    """
+
+    model: str = field(default="cv", metadata=_choice("cv", "ca"))  # constant velocity / acceleration
+    hfov_deg: float = field(default=65.0, metadata=_rng(10, 170))
+    vfov_deg: float = field(default=0.0, metadata=_rng(0, 170))  # 0 = from hfov and the frame's aspect
+    accel_noise: float = field(default=0.5, metadata=_rng(0, 100, lo_open=True))  # (norm/s^2)^2 / Hz
+    pos_noise: float = field(default=0.01, metadata=_rng(0, 1, lo_open=True))  # measurement std, normalised
+    size_noise: float = field(default=0.01, metadata=_rng(0, 1, lo_open=True))
+    gate_sigma: float = field(default=4.0, metadata=_rng(1, 100))  # Mahalanobis gate (std devs)
+    reset_after_rejects: int = field(default=5, metadata=_rng(1, 1000))  # re-seed after N gated boxes
+    max_coast: float = field(default=1.5, metadata=_rng(0, 30))  # s of prediction without measurement
+    latency_compensation: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    """Gains and limits. Yaw rate from bearing; forward motion from size and/or elevation."""
+
+    mode: str = field(default="velocity", metadata=_choice("velocity", "attitude", "gimbal"))
+    yaw_kp: float = field(default=1.5, metadata=_rng(0, 20))  # rad/s per rad of bearing
+    yaw_kd: float = field(default=0.1, metadata=_rng(0, 10))  # rad/s per rad/s of bearing rate
+    yaw_deadband_deg: float = field(default=2.0, metadata=_rng(0, 30))
+    max_yaw_rate: float = field(default=0.8, metadata=_rng(0, 3.0, lo_open=True))  # rad/s
+    max_yaw_accel: float = field(default=3.0, metadata=_rng(0, 50, lo_open=True))  # rad/s^2
+    rate_compensation: bool = True  # add the vehicle's own yaw/pitch rate to the bearing/elevation rate
+    forward_source: str = field(default="size", metadata=_choice("size", "elevation", "both", "none"))
+    target_size: float = field(default=0.2, metadata=_rng(0.01, 1.0))  # desired sqrt(w*h), normalised
+    size_kp: float = field(default=4.0, metadata=_rng(0, 50))  # m/s per unit relative size error
+    size_deadband: float = field(default=0.1, metadata=_rng(0, 1))  # relative size error ignored
+    target_elevation_deg: float = field(default=-15.0, metadata=_rng(-89, 89))  # where the target should sit
+    elevation_kp: float = field(default=3.0, metadata=_rng(0, 50))  # m/s per rad
+    max_forward: float = field(default=2.0, metadata=_rng(0, 10))  # m/s
+    max_backward: float = field(default=1.0, metadata=_rng(0, 10))  # m/s
+    max_accel: float = field(default=1.5, metadata=_rng(0, 20, lo_open=True))  # m/s^2
+    camera_pitch_deg: float = field(default=0.0, metadata=_rng(-90, 90))  # fixed mount tilt, + = up
+    pitch_per_mps: float = field(default=0.08, metadata=_rng(0, 1))  # attitude mode: rad per m/s wanted
+    max_pitch_deg: float = field(default=10.0, metadata=_rng(0, 30, lo_open=True))  # attitude mode
+    gimbal_kp: float = field(default=2.0, metadata=_rng(0, 20))  # gimbal mode: rad/s per rad
+    max_gimbal_rate: float = field(default=1.0, metadata=_rng(0, 5, lo_open=True))  # rad/s
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyConfig:
+    """Gates and timeouts of the safety supervisor (app/safety.py)."""
+
+    expected_mode: str = "GUIDED"
+    min_score: float = field(default=0.5, metadata=_rng(0, 1))
+    coast_time: float = field(default=0.7, metadata=_rng(0, 10))  # s of weak track before stopping
+    lost_timeout: float = field(default=15.0, metadata=_rng(0, 600))  # s LOST/HOLD before disengaging
+    max_frame_age: float = field(default=0.3, metadata=_rng(0, 10, lo_open=True))  # s
+    heartbeat_timeout: float = field(default=2.5, metadata=_rng(0, 30, lo_open=True))  # s
+    attitude_timeout: float = field(default=1.0, metadata=_rng(0, 30, lo_open=True))  # s; rate comp off
+    gcs_timeout: float = field(default=5.0, metadata=_rng(0, 600, lo_open=True))  # s
+    gcs_loss_policy: str = field(default="ignore", metadata=_choice("ignore", "hold", "disengage"))
+    send_zero_on_stop: bool = True  # an explicit zero-velocity setpoint, then nothing (GUID_TIMEOUT)
+    setpoint_rate_hz: float = field(default=10.0, metadata=_rng(0, 100, lo_open=True))  # max send rate
+    point_box_size: float = field(default=0.15, metadata=_rng(0.01, 1))  # TRACK_POINT box, frame height
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetryConfig:
+    """What goes out over zenoh and how often."""
+
+    enabled: bool = True
+    status_hz: float = field(default=1.0, metadata=_rng(0, 50, lo_open=True))
+    track_every: int = field(default=1, metadata=_rng(1, 1000))  # publish every Nth cycle
+    preview_hz: float = field(default=2.0, metadata=_rng(0, 30))  # 0 = no preview
+    preview_width: int = field(default=320, metadata=_rng(32, 1920))
+    preview_quality: int = field(default=60, metadata=_rng(1, 100))
+
+
+SECTIONS: dict[str, type] = {
+    "machine": MachineConfig,
+    "tracker": TrackerConfig,
+    "smoother": SmootherConfig,
+    "controller": ControllerConfig,
+    "safety": SafetyConfig,
+    "telemetry": TelemetryConfig,
+}
+
+#: Sections the ground station may change in flight with {"cmd": "set"}; machine and tracker need a restart.
+SETTABLE_SECTIONS = ("smoother", "controller", "safety", "telemetry")
+
+
+@dataclass(frozen=True, slots=True)
+class AppConfig:
+    machine: MachineConfig = MachineConfig()
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    smoother: SmootherConfig = SmootherConfig()
+    controller: ControllerConfig = ControllerConfig()
+    safety: SafetyConfig = SafetyConfig()
+    telemetry: TelemetryConfig = TelemetryConfig()
+    source: str = "<defaults>"  # the file it came from, for messages
+
+    def with_value(self, key: str, value: Any) -> AppConfig:
+        """A copy with one dotted key changed (e.g. "controller.yaw_kp"), validated like a file."""
+        section, _, name = key.partition(".")
+        if section not in SECTIONS or not name or "." in name:
+            raise ConfigError(f"{key}: not a key (use <section>.<key>, sections: {', '.join(SECTIONS)})")
+        current = getattr(self, section)
+        table = {f.name: _to_toml(getattr(current, f.name)) for f in dataclasses.fields(current)}
+        if name not in table:
+            raise ConfigError(f"{key}: unknown key")
+        table[name] = value
+        return dataclasses.replace(self, **{section: _build(SECTIONS[section], table, section)})
+
+    def get_value(self, key: str) -> Any:
+        section, _, name = key.partition(".")
+        try:
+            return getattr(getattr(self, section), name)
+        except AttributeError as exc:
+            raise ConfigError(f"{key}: unknown key") from exc
+
+    def with_overrides(self, **changes: Any) -> AppConfig:
+        """Replace whole sections (for tests and the CLI): `cfg.with_overrides(safety=SafetyConfig(...))`."""
+        return dataclasses.replace(self, **changes)
+
+
+def _to_toml(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _to_toml(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+def _fmt(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else repr(x)
+
+
+def _check_value(key: str, ftype: Any, value: Any, meta: Any) -> Any:
+    """Coerce a TOML value to the field's type, or raise ConfigError naming the key."""
+    if ftype is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: must be true or false, got {value!r}")
+        return value
+    if ftype is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: must be an integer, got {value!r}")
+        out: Any = value
+    elif ftype is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: must be a number, got {value!r}")
+        out = float(value)
+        if not math.isfinite(out):
+            raise ConfigError(f"{key}: must be finite, got {value!r}")
+    elif ftype is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: must be a string, got {value!r}")
+        out = value
+    elif ftype == tuple[str, ...]:
+        if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"{key}: must be a list of strings, got {value!r}")
+        return tuple(value)
+    elif ftype == dict[str, Any]:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: must be a table, got {value!r}")
+        return dict(value)
+    else:  # pragma: no cover - a programming error in this module
+        raise ConfigError(f"{key}: unsupported field type {ftype!r}")
+    if "range" in meta:
+        lo, hi, lo_open, hi_open = meta["range"]
+        ok = (out > lo if lo_open else out >= lo) and (out < hi if hi_open else out <= hi)
+        if not ok:
+            interval = f"{'(' if lo_open else '['}{_fmt(lo)}, {_fmt(hi)}{')' if hi_open else ']'}"
+            raise ConfigError(f"{key}: must be in {interval}, got {_fmt(out) if isinstance(out, float) else out}")
+    if "choices" in meta and out not in meta["choices"]:
+        raise ConfigError(f"{key}: must be one of {', '.join(meta['choices'])}; got {out!r}")
+    return out
+
+
+def _build(cls: type[T], table: Any, prefix: str) -> T:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{prefix}: must be a table, got {table!r}")
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ConfigError(f"{prefix}.{unknown[0]}: unknown key (known: {', '.join(sorted(fields))})")
+    kwargs: dict[str, Any] = {}
+    for name, value in table.items():
+        ftype = hints[name]
+        key = f"{prefix}.{name}"
+        if dataclasses.is_dataclass(ftype):
+            kwargs[name] = _build(ftype, value, key)  # type: ignore[arg-type]
+        else:
+            kwargs[name] = _check_value(key, ftype, value, fields[name].metadata)
+    obj = cls(**kwargs)
+    _cross_check(obj, prefix)
+    return obj
+
+
+def _cross_check(obj: Any, prefix: str) -> None:
+    """Checks that involve two keys of one section."""
+    if isinstance(obj, MachineConfig) and not obj.vehicle_id.replace("-", "").replace("_", "").isalnum():
+        raise ConfigError(f"{prefix}.vehicle_id: letters, digits, '-' and '_' only (it is a zenoh key), "
+                          f"got {obj.vehicle_id!r}")
+
+
+def from_dict(data: dict[str, Any], source: str = "<dict>") -> AppConfig:
+    """Build and validate an AppConfig from a parsed TOML document."""
+    unknown = sorted(set(data) - set(SECTIONS))
+    if unknown:
+        raise ConfigError(f"{source}: {unknown[0]}: unknown section (known: {', '.join(SECTIONS)})")
+    sections = {name: _build(cls, data.get(name, {}), name) for name, cls in SECTIONS.items()}
+    return AppConfig(**sections, source=source)
+
+
+def load_config(path: str | Path | None = None) -> AppConfig:
+    """Load `path` (or the packaged defaults when None); every error names the file and the key."""
+    if path is None:
+        text = resources.files("app").joinpath("default_config.toml").read_text(encoding="utf-8")
+        source = "app/default_config.toml"
+    else:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read config: {exc.strerror or exc}") from exc
+        source = str(p)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+    try:
+        return from_dict(data, source)
+    except ConfigError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+
+
+def default_toml() -> str:
+    """The defaults as TOML text (what `app/default_config.toml` must say); used by a test and `doctor`."""
+    lines: list[str] = []
+
+    def emit(section: str, obj: Any) -> None:
+        lines.append(f"[{section}]")
+        nested = []
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if dataclasses.is_dataclass(v):
+                nested.append((f"{section}.{f.name}", v))
+                continue
+            lines.append(f"{f.name} = {_toml_literal(v)}")
+        lines.append("")
+        for name, sub in nested:
+            emit(name, sub)
+
+    defaults = AppConfig()
+    for name in SECTIONS:
+        emit(name, getattr(defaults, name))
+    return "\n".join(lines)
+
+
+def _toml_literal(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, tuple | list):
+        return "[" + ", ".join(_toml_literal(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_literal(x)}" for k, x in v.items()) + "}"
+    return repr(v)
