@@ -372,7 +372,9 @@ def load_uav123(root: Path | str, names: Iterable[str] | None = None) -> list[Se
             frames = [all_frames[i] for i in range(start, end + 1)]
             folder = parent
         _check_counts(frames, gt, boxes, folder)
-        sequences.append(Sequence(name, tuple(frames), boxes, np.isnan(boxes).all(axis=1), {"layout": "uav123"}))
+        sequences.append(
+            Sequence(name, tuple(frames), boxes, np.isnan(boxes).all(axis=1), {"layout": "uav123"})
+        )
     return sequences
 
 

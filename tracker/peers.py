@@ -150,5 +150,7 @@ def build_nano(model_dir: Path) -> OpenCVTracker:
     try:
         factory()  # fail now, at build time, if OpenCV cannot load the networks
     except cv2.error as exc:
-        raise TrackerUnavailable(f"nano: OpenCV cannot load {model.backbone} / {model.neckhead}: {exc}") from exc
+        raise TrackerUnavailable(
+            f"nano: OpenCV cannot load {model.backbone} / {model.neckhead}: {exc}"
+        ) from exc
     return OpenCVTracker("nano", factory, scored=True)

@@ -34,11 +34,11 @@ def default_nano_dir() -> Path:
     return PROJECT_ROOT.parent / "shared" / "peers" / "nanotrack" / "v2"
 
 
-def parse_names(text: str) -> list[str]:
+def parse_names(text: str, *, lower: bool = True) -> list[str]:
     """Split a ``kcf,csrt,nano`` list, keeping order and dropping duplicates and blanks."""
     names: list[str] = []
     for part in text.split(","):
-        name = part.strip().lower()
+        name = part.strip().lower() if lower else part.strip()
         if name and name not in names:
             names.append(name)
     return names
