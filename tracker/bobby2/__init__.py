@@ -1,0 +1,70 @@
+"""BOBBY2 on onnxruntime: the runtime tracker, its parameters and its exemplar buffer.
+
+`build_bobby2(variant)` is what `tracker.registry.build_tracker` calls for the names "bobby2"
+(shipped pi model, fp32), "bobby2-int8" (pi, static int8) and "bobby2-paper" (the paper's AlexNet
+configuration). Models live in tracker/models/ as `<stem>.exemplar.onnx` + `<stem>.track.onnx`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from tracker.base import TrackerUnavailable
+from tracker.bobby2.buffer import BufferError, ExemplarBuffer
+from tracker.bobby2.params import Bobby2Params, Bobby2ParamsError
+from tracker.bobby2.runtime import Bobby2Tracker, ModelFileError
+from tracker.model_io import model_paths
+
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+
+# Tracker name -> model stems tried in order (the paper model may ship as int8 only: it is ~89 MB fp32).
+VARIANT_STEMS: dict[str, tuple[str, ...]] = {
+    "bobby2": ("bobby2_pi",),
+    "bobby2-int8": ("bobby2_pi-int8",),
+    "bobby2-paper": ("bobby2_paper", "bobby2_paper-int8"),
+}
+
+_PRODUCE = {
+    "bobby2": "tu3-follow train --config pi --data ../shared/data/sot --out runs/pi && "
+    "tu3-follow export --checkpoint runs/pi/best.pt --out tracker/models/bobby2_pi",
+    "bobby2-int8": "tu3-follow export --checkpoint runs/pi/best.pt --out tracker/models/bobby2_pi --int8 --calib ../shared/data/sot",
+    "bobby2-paper": "tu3-follow train --config paper --data ../shared/data/sot --out runs/paper && "
+    "tu3-follow export --checkpoint runs/paper/best.pt --out tracker/models/bobby2_paper [--int8 --calib ../shared/data/sot]",
+}
+
+
+def model_stem(variant: str, models_dir: Path | None = None) -> Path:
+    """The model stem for a tracker name; raises TrackerUnavailable naming the missing file and its command."""
+    if variant not in VARIANT_STEMS:
+        raise TrackerUnavailable(f"unknown BOBBY2 variant {variant!r}; known: {', '.join(VARIANT_STEMS)}")
+    root = models_dir or MODELS_DIR
+    stems = [root / s for s in VARIANT_STEMS[variant]]
+    for stem in stems:
+        if all(p.is_file() for p in model_paths(stem)):
+            return stem
+    missing = [p for p in model_paths(stems[0]) if not p.is_file()]
+    raise TrackerUnavailable(
+        f"{variant}: model file {missing[0]} is missing; produce it with `{_PRODUCE[variant]}`"
+    )
+
+
+def build_bobby2(variant: str, threads: int = 1, params: Bobby2Params | None = None) -> Bobby2Tracker:
+    """A ready BOBBY2 tracker for "bobby2", "bobby2-int8" or "bobby2-paper" (default parameters)."""
+    stem = model_stem(variant)
+    base = params or Bobby2Params()
+    return Bobby2Tracker(dataclasses.replace(base, model=stem, threads=threads), name=variant)
+
+
+__all__ = [
+    "MODELS_DIR",
+    "VARIANT_STEMS",
+    "Bobby2Params",
+    "Bobby2ParamsError",
+    "Bobby2Tracker",
+    "BufferError",
+    "ExemplarBuffer",
+    "ModelFileError",
+    "build_bobby2",
+    "model_stem",
+]

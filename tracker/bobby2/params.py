@@ -1,0 +1,111 @@
+"""Every knob of the BOBBY2 runtime in one typed, frozen, validated object.
+
+The model's own settings (β_max, context factor, crop sizes, head type) travel inside the ONNX files
+(`tracker.model_io.ModelSpec`); `beta_max` and `context_amount` here default to None = "take them from
+the model", so a user only overrides them on purpose. Everything else is a run-time heuristic of the
+paper (ξ refresh, η dropping) or of later Siamese trackers (SiamRPN++/NanoTrack post-processing,
+DaSiamRPN-style widening search when the target is lost).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from tracker.base import TrackerError
+
+
+class Bobby2ParamsError(TrackerError):
+    """A BOBBY2 parameter is out of range; the message names it."""
+
+
+@dataclass(frozen=True)
+class Bobby2Params:
+    """Run-time parameters of `Bobby2Tracker` (defaults are the shipped, flown settings)."""
+
+    model: Path | None = None
+    """Model stem, e.g. tracker/models/bobby2_pi (files <stem>.exemplar.onnx and <stem>.track.onnx)."""
+
+    threads: int = 1
+    """onnxruntime intra-op threads per session (FACTS: 1 thread was fastest on 2 shared cores)."""
+
+    # --- exemplar buffer (paper section 3.1) ---
+    xi: int = 10
+    """Refresh interval ξ: a new exemplar is considered after this many tracked frames; 0 = never refresh."""
+    beta_max: int | None = None
+    """Buffer slots β_max actually used; None = the model's β. May be smaller than the model's, never larger."""
+    refresh_obj_threshold: float = 0.8
+    """Refresh only from a frame whose objectness is at least this (the paper's confident frames)."""
+    refresh_peak_threshold: float = 0.5
+    """...and whose response-map peak (map head) is at least this, so a blurred or ambiguous frame is skipped."""
+
+    # --- frame dropping (paper section 3.3) ---
+    eta: int | None = None
+    """Drop every η-th frame (return the constant-velocity prediction); None or 0 = off; η >= 2."""
+    drop_budget_ms: float | None = None
+    """Adaptive dropping: when the previous tracked frame took longer than this, drop the next one. None = off."""
+    max_consecutive_drops: int = 1
+    """Never drop more than this many frames in a row (the prediction drifts; the network must look again)."""
+
+    # --- presence / objectness ---
+    presence_threshold: float = 0.5
+    """score (objectness probability) >= this -> present."""
+
+    # --- search geometry and map-head post-processing (SiamRPN++ / NanoTrack) ---
+    context_amount: float | None = None
+    """Context factor c of the square crop; None = the model's value."""
+    penalty_k: float = 0.15
+    """Scale/aspect change penalty exp(-(r*s - 1) * k)."""
+    window_influence: float = 0.455
+    """Weight of the cosine (Hanning) window against the penalised score map."""
+    size_lr: float = 0.37
+    """Size smoothing learning rate (scaled by penalty * score of the chosen location)."""
+    min_size: float = 4.0
+    """Smallest box side (frame pixels) the tracker reports."""
+
+    # --- re-detection (lost target) ---
+    redetect_growth: float = 1.5
+    """Search side grows by this factor per lost frame (DaSiamRPN-LT style)..."""
+    redetect_max_steps: int = 12
+    """...for at most this many steps; the side is capped at the square covering the whole frame."""
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> Bobby2ParamsError:
+            return Bobby2ParamsError(f"Bobby2Params.{name}={getattr(self, name)!r}: {why}")
+
+        if self.threads < 1:
+            raise bad("threads", "must be >= 1")
+        if self.xi < 0:
+            raise bad("xi", "must be >= 0 (0 = never refresh)")
+        if self.beta_max is not None and self.beta_max < 1:
+            raise bad("beta_max", "must be >= 1 or None")
+        if self.eta is not None and self.eta != 0 and self.eta < 2:
+            raise bad("eta", "must be >= 2, or 0/None for off (eta=1 would drop every frame)")
+        if self.drop_budget_ms is not None and not (self.drop_budget_ms >= 0 and math.isfinite(self.drop_budget_ms)):
+            raise bad("drop_budget_ms", "must be a finite number >= 0 or None")
+        if self.max_consecutive_drops < 1:
+            raise bad("max_consecutive_drops", "must be >= 1")
+        for name in ("refresh_obj_threshold", "refresh_peak_threshold", "presence_threshold", "window_influence", "size_lr"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise bad(name, "must be in [0, 1]")
+        if self.context_amount is not None and not (0.0 <= self.context_amount <= 5.0):
+            raise bad("context_amount", "must be in [0, 5] or None")
+        if self.penalty_k < 0:
+            raise bad("penalty_k", "must be >= 0")
+        if self.min_size <= 0:
+            raise bad("min_size", "must be > 0")
+        if self.redetect_growth < 1.0:
+            raise bad("redetect_growth", "must be >= 1")
+        if self.redetect_max_steps < 0:
+            raise bad("redetect_max_steps", "must be >= 0")
+
+    @property
+    def drop_interval(self) -> int:
+        """η as an int, 0 when fixed-interval dropping is off."""
+        return int(self.eta or 0)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))

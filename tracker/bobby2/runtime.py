@@ -1,0 +1,335 @@
+"""The BOBBY2 tracker on onnxruntime: what runs on the drone.
+
+Per tracked frame: one square search crop (one `cv2.warpAffine` into a reused buffer), one copy into
+a reused float32 NCHW buffer, one run of the track graph with the exemplar buffer, and numpy
+post-processing. The exemplar graph runs only at init and when the buffer is refreshed (every ξ
+tracked frames, confident frames only). Dropped frames (every η-th, or adaptively after a frame that
+overran its time budget) run nothing and return the constant-velocity prediction.
+
+When objectness falls below the presence threshold the target is reported absent (box = last belief)
+and the search crop widens by `redetect_growth` per lost frame, up to the square that covers the
+whole frame; the first confident detection re-locks and the search returns to its normal size.
+
+This module imports onnxruntime, numpy and OpenCV only: never torch.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from tracker.base import Box, TrackerError, TrackerUnavailable, TrackResult, check_box, check_frame
+from tracker.bobby2.buffer import ExemplarBuffer
+from tracker.bobby2.params import Bobby2Params
+from tracker.bobby2.postprocess import MapDecoder, Proposal, decode_box
+from tracker.crop import box_from_crop, context_side, crop_square
+from tracker.model_io import METADATA_KEY, ModelSpec, model_paths
+
+log = logging.getLogger(__name__)
+
+EXPORT_HINT = (
+    "train and export it with `tu3-follow train --config pi ...` then "
+    "`tu3-follow export --checkpoint runs/pi/best.pt --out tracker/models/bobby2_pi --int8 --calib ../shared/data/sot`"
+)
+
+
+class ModelFileError(TrackerError):
+    """A BOBBY2 ONNX file is malformed or breaks the contract of tracker/model_io.py; the message names it."""
+
+
+def _session_options(threads: int) -> ort.SessionOptions:
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # Spinning threads steal the core from the grabber and the other session (FACTS.md).
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.log_severity_level = 3
+    return so
+
+
+def _open_session(path: Path, threads: int) -> ort.InferenceSession:
+    if not path.is_file():
+        raise TrackerUnavailable(f"BOBBY2 model file {path} is missing; {EXPORT_HINT}")
+    try:
+        return ort.InferenceSession(str(path), _session_options(threads), providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own untyped errors for a broken file
+        raise ModelFileError(f"{path}: onnxruntime cannot load it: {exc}") from exc
+
+
+def _read_spec(session: ort.InferenceSession, path: Path) -> ModelSpec:
+    meta = session.get_modelmeta().custom_metadata_map
+    if METADATA_KEY not in meta:
+        raise ModelFileError(f"{path}: no metadata_props[{METADATA_KEY!r}] (ModelSpec JSON); re-export the model")
+    try:
+        return ModelSpec.from_json(meta[METADATA_KEY])
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ModelFileError(f"{path}: metadata_props[{METADATA_KEY!r}] is not a valid ModelSpec: {exc}") from exc
+
+
+def _check_io(session: ort.InferenceSession, path: Path, inputs: dict[str, tuple[int, ...]], outputs: set[str]) -> None:
+    have = {i.name: i.shape for i in session.get_inputs()}
+    for name, shape in inputs.items():
+        if name not in have:
+            raise ModelFileError(f"{path}: missing input {name!r} (has {sorted(have)})")
+        got = have[name]
+        if len(got) != len(shape) or any(isinstance(g, int) and g != s for g, s in zip(got, shape, strict=False)):
+            raise ModelFileError(f"{path}: input {name!r} has shape {got}, the model spec says {list(shape)}")
+    out = {o.name for o in session.get_outputs()}
+    if not outputs <= out:
+        raise ModelFileError(f"{path}: missing outputs {sorted(outputs - out)} (has {sorted(out)})")
+
+
+class Bobby2Tracker:
+    """BOBBY2 (exemplar buffer + scene objectness) behind the `tracker.base.Tracker` protocol."""
+
+    def __init__(
+        self,
+        params: Bobby2Params,
+        name: str = "bobby2",
+        timer: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        if params.model is None:
+            raise TrackerError("Bobby2Params.model (the model stem) is required")
+        self.name = name
+        self.params = params
+        self._timer = timer
+        stem = Path(params.model)
+        self.exemplar_path, self.track_path = model_paths(stem)
+        # Check both files before loading either, so the error names the first missing one.
+        for p in (self.exemplar_path, self.track_path):
+            if not p.is_file():
+                raise TrackerUnavailable(f"BOBBY2 model file {p} is missing; {EXPORT_HINT}")
+        self._track = _open_session(self.track_path, params.threads)
+        self._exemplar = _open_session(self.exemplar_path, params.threads)
+        spec = _read_spec(self._track, self.track_path)
+        self.spec = spec
+        Z, X = spec.exemplar_size, spec.search_size
+        out_names = ["obj", "cls", "loc"] if spec.head == "map" else ["obj", "box"]
+        if spec.head not in ("map", "box"):
+            raise ModelFileError(f"{self.track_path}: unknown head {spec.head!r} (expected 'map' or 'box')")
+        _check_io(self._exemplar, self.exemplar_path, {"z": (1, 3, Z, Z)}, {"zf"})
+        _check_io(
+            self._track,
+            self.track_path,
+            {"x": (1, 3, X, X), "zbuf": (1, spec.beta, *spec.feature_shape), "zmask": (1, spec.beta)},
+            set(out_names),
+        )
+        self._out_names = out_names
+        beta = params.beta_max if params.beta_max is not None else spec.beta
+        if beta > spec.beta:
+            raise TrackerError(f"Bobby2Params.beta_max={beta} exceeds the model's beta={spec.beta} ({self.track_path})")
+        self.context = params.context_amount if params.context_amount is not None else spec.context_amount
+        self.buffer = ExemplarBuffer(spec.beta, spec.feature_shape, xi=params.xi, active=beta)
+        self._decoder = (
+            MapDecoder(
+                spec.score_size,
+                spec.stride,
+                spec.score_offset,
+                params.penalty_k,
+                params.window_influence,
+                params.size_lr,
+            )
+            if spec.head == "map"
+            else None
+        )
+        self._redetect_decoder = (
+            MapDecoder(spec.score_size, spec.stride, spec.score_offset, params.penalty_k, 0.0, params.size_lr)
+            if spec.head == "map"
+            else None
+        )
+        # Buffers allocated once and reused on every frame.
+        self._zcrop = np.empty((Z, Z, 3), np.uint8)
+        self._xcrop = np.empty((X, X, 3), np.uint8)
+        self._zin = np.empty((1, 3, Z, Z), np.float32)
+        self._xin = np.empty((1, 3, X, X), np.float32)
+        self.last_timings: dict[str, float] = {}
+        self._initialised = False
+        self._reset_state((0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 0.0))
+
+    # ------------------------------------------------------------------ state
+    def _reset_state(self, center: tuple[float, float], size: tuple[float, float], pad: tuple[float, float, float]) -> None:
+        self._center = center
+        self._size = size
+        self._pad = pad
+        self._velocity = (0.0, 0.0)
+        self._frame = 0  # frames since init; reset per sequence
+        self._last_tracked_frame = 0
+        self._last_tracked_center = center
+        self._lost = 0
+        self._drops_in_row = 0
+        self._last_track_seconds = 0.0
+        self._score = 1.0
+        self._present = True
+        self.search_side = 0.0
+        self.search_center = center
+
+    @property
+    def lost_frames(self) -> int:
+        """Consecutive tracked frames the target has been absent (0 = locked)."""
+        return self._lost
+
+    @property
+    def frame_index(self) -> int:
+        """Frames since the last init (the init frame is 0)."""
+        return self._frame
+
+    def _box(self) -> Box:
+        (cx, cy), (w, h) = self._center, self._size
+        return (cx - w / 2.0, cy - h / 2.0, w, h)
+
+    def _reported_box(self, W: int, H: int) -> Box:
+        """The belief clipped to the frame (the state keeps the unclipped box for the next crop)."""
+        x, y, w, h = self._box()
+        x1, y1 = max(x, 0.0), max(y, 0.0)
+        x2, y2 = min(x + w, float(W)), min(y + h, float(H))
+        if x2 - x1 < 1.0 or y2 - y1 < 1.0:  # belief (almost) outside the frame: keep its size at the edge
+            x1, y1 = min(max(x, 0.0), W - 1.0), min(max(y, 0.0), H - 1.0)
+            return (x1, y1, max(min(w, W - x1), 1.0), max(min(h, H - y1), 1.0))
+        return (x1, y1, x2 - x1, y2 - y1)
+
+    # --------------------------------------------------------------- network
+    def exemplar_features(self, frame: np.ndarray, box: Box) -> np.ndarray:
+        """Exemplar-graph features [1, C, h, w] of `box` in `frame` (init, refresh, experiments)."""
+        x, y, w, h = box
+        side = context_side(w, h, self.context)
+        crop_square(frame, (x + w / 2.0, y + h / 2.0), side, self.spec.exemplar_size, self._pad, out=self._zcrop)
+        np.copyto(self._zin[0], self._zcrop.transpose(2, 0, 1), casting="unsafe")
+        (zf,) = self._exemplar.run(["zf"], {"z": self._zin})
+        return np.asarray(zf, dtype=np.float32)
+
+    # -------------------------------------------------------------- protocol
+    def init(self, frame: np.ndarray, box: Box) -> None:
+        check_frame(frame)
+        x, y, w, h = check_box(box, frame)
+        mean = frame.reshape(-1, 3).mean(axis=0)
+        # SiamFC/pysot pad with the init frame's mean colour; computing it once keeps the crop cheap.
+        self._reset_state((x + w / 2.0, y + h / 2.0), (w, h), (float(mean[0]), float(mean[1]), float(mean[2])))
+        self.buffer.reset(self.exemplar_features(frame, (x, y, w, h)))
+        self._initialised = True
+        log.debug("%s: init at %s, buffer reset", self.name, (x, y, w, h))
+
+    def update(self, frame: np.ndarray) -> TrackResult:
+        check_frame(frame)
+        if not self._initialised:
+            raise TrackerError(f"{self.name}: update() before init()")
+        self._frame += 1
+        if self._should_drop():
+            return self._drop(frame)
+        self._drops_in_row = 0
+        return self._track_frame(frame)
+
+    # -------------------------------------------------------------- dropping
+    def _should_drop(self) -> bool:
+        p = self.params
+        if self._lost > 0 or self._drops_in_row >= p.max_consecutive_drops:
+            return False  # a lost target needs the network; so does a drifting prediction
+        eta = p.drop_interval
+        if eta and self._frame % eta == 0:
+            return True
+        return p.drop_budget_ms is not None and self._last_track_seconds * 1000.0 > p.drop_budget_ms
+
+    def _drop(self, frame: np.ndarray) -> TrackResult:
+        t0 = self._timer()
+        H, W = frame.shape[:2]
+        vx, vy = self._velocity
+        self._center = (min(max(self._center[0] + vx, 0.0), float(W)), min(max(self._center[1] + vy, 0.0), float(H)))
+        self._drops_in_row += 1
+        self.last_timings = {"crop": 0.0, "preprocess": 0.0, "inference": 0.0, "postprocess": self._timer() - t0, "buffer": 0.0, "dropped": 1.0}
+        return TrackResult(self._reported_box(W, H), self._score, self._present)
+
+    # -------------------------------------------------------------- tracking
+    def _search_window(self, W: int, H: int) -> tuple[tuple[float, float], float]:
+        """Centre and side (frame pixels) of this frame's search crop."""
+        p, spec = self.params, self.spec
+        w, h = self._size
+        side = context_side(w, h, self.context) * spec.search_size / spec.exemplar_size
+        center = self._center
+        if self._lost > 0:
+            cover = float(max(W, H))
+            side = min(side * p.redetect_growth ** min(self._lost, p.redetect_max_steps), max(cover, side))
+            # Keep a widened window inside the frame (no search area wasted on padding); at full
+            # size it is centred on the frame and sees all of it.
+            cx = W / 2.0 if side >= W else min(max(center[0], side / 2.0), W - side / 2.0)
+            cy = H / 2.0 if side >= H else min(max(center[1], side / 2.0), H - side / 2.0)
+            center = (cx, cy)
+        return center, side
+
+    def _track_frame(self, frame: np.ndarray) -> TrackResult:
+        p, spec = self.params, self.spec
+        H, W = frame.shape[:2]
+        X = spec.search_size
+        t0 = self._timer()
+        center, side = self._search_window(W, H)
+        self.search_center, self.search_side = center, side
+        _, scale = crop_square(frame, center, side, X, self._pad, out=self._xcrop)
+        t1 = self._timer()
+        np.copyto(self._xin[0], self._xcrop.transpose(2, 0, 1), casting="unsafe")
+        t2 = self._timer()
+        outs = self._track.run(self._out_names, {"x": self._xin, "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask})
+        t3 = self._timer()
+
+        obj = float(np.asarray(outs[0]).reshape(-1)[0])
+        if not math.isfinite(obj):
+            log.warning("%s: objectness is %r; treating the frame as target absent", self.name, obj)
+            obj = 0.0
+        obj = min(max(obj, 0.0), 1.0)
+        relocking = self._lost > 0
+        if self._decoder is not None and self._redetect_decoder is not None:
+            decoder = self._redetect_decoder if relocking else self._decoder
+            prop = decoder.decode(outs[1], outs[2], self._size[0] * scale, self._size[1] * scale)
+        else:
+            prop = decode_box(outs[1])
+        present = obj >= p.presence_threshold
+        if present:
+            self._accept(prop, center, scale, W, H, relocking)
+        else:
+            self._lost += 1
+            self._velocity = (0.0, 0.0)
+            if self._lost == 1:
+                log.debug("%s: target lost at frame %d (objectness %.3f)", self.name, self._frame, obj)
+        self._score, self._present = obj, present
+        t4 = self._timer()
+
+        self.buffer.tick()
+        if present and self.buffer.refresh_due() and obj >= p.refresh_obj_threshold and prop.peak >= p.refresh_peak_threshold:
+            self.buffer.push(self.exemplar_features(frame, self._box()))
+        t5 = self._timer()
+        self._last_track_seconds = t5 - t0
+        self.last_timings = {
+            "crop": t1 - t0,
+            "preprocess": t2 - t1,
+            "inference": t3 - t2,
+            "postprocess": t4 - t3,
+            "buffer": t5 - t4,
+        }
+        return TrackResult(self._reported_box(W, H), obj, present)
+
+    def _accept(self, prop: Proposal, center: tuple[float, float], scale: float, W: int, H: int, relocking: bool) -> None:
+        """Move the belief to the proposal (size smoothed unless re-locking) and update the velocity."""
+        bx, by, bw, bh = box_from_crop((prop.cx - prop.w / 2.0, prop.cy - prop.h / 2.0, prop.w, prop.h), center, scale, self.spec.search_size)
+        cx = min(max(bx + bw / 2.0, 0.0), float(W))
+        cy = min(max(by + bh / 2.0, 0.0), float(H))
+        lr = 1.0 if relocking else prop.lr
+        w = self._size[0] * (1.0 - lr) + bw * lr
+        h = self._size[1] * (1.0 - lr) + bh * lr
+        m = self.params.min_size
+        self._size = (min(max(w, m), float(W)), min(max(h, m), float(H)))
+        if relocking:
+            log.debug("%s: re-locked at frame %d after %d lost frames", self.name, self._frame, self._lost)
+            self._velocity = (0.0, 0.0)
+        else:
+            n = max(self._frame - self._last_tracked_frame, 1)
+            lx, ly = self._last_tracked_center
+            self._velocity = ((cx - lx) / n, (cy - ly) / n)
+        self._center = (cx, cy)
+        self._last_tracked_center = (cx, cy)
+        self._last_tracked_frame = self._frame
+        self._lost = 0
