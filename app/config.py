@@ -95,9 +95,9 @@ class SmootherConfig:
     model: str = field(default="cv", metadata=_choice("cv", "ca"))  # constant velocity / acceleration
     hfov_deg: float = field(default=65.0, metadata=_rng(10, 170))
     vfov_deg: float = field(default=0.0, metadata=_rng(0, 170))  # 0 = from hfov and the frame's aspect
-    accel_noise: float = field(default=0.5, metadata=_rng(0, 100, lo_open=True))  # (norm/s^2)^2 / Hz
-    pos_noise: float = field(default=0.01, metadata=_rng(0, 1, lo_open=True))  # measurement std, normalised
-    size_noise: float = field(default=0.01, metadata=_rng(0, 1, lo_open=True))
+    accel_noise: float = field(default=0.05, metadata=_rng(0, 100, lo_open=True))  # (norm/s^2)^2 / Hz
+    pos_noise: float = field(default=0.015, metadata=_rng(0, 1, lo_open=True))  # measurement std, normalised
+    size_noise: float = field(default=0.015, metadata=_rng(0, 1, lo_open=True))
     gate_sigma: float = field(default=4.0, metadata=_rng(1, 100))  # Mahalanobis gate (std devs)
     reset_after_rejects: int = field(default=5, metadata=_rng(1, 1000))  # re-seed after N gated boxes
     max_coast: float = field(default=1.5, metadata=_rng(0, 30))  # s of prediction without measurement
@@ -294,7 +294,7 @@ def from_dict(data: dict[str, Any], source: str = "<dict>") -> AppConfig:
     unknown = sorted(set(data) - set(SECTIONS))
     if unknown:
         raise ConfigError(f"{source}: {unknown[0]}: unknown section (known: {', '.join(SECTIONS)})")
-    sections = {name: _build(cls, data.get(name, {}), name) for name, cls in SECTIONS.items()}
+    sections: dict[str, Any] = {name: _build(cls, data.get(name, {}), name) for name, cls in SECTIONS.items()}
     return AppConfig(**sections, source=source)
 
 

@@ -1,0 +1,432 @@
+"""The follow pipeline: newest frame -> tracker -> smoother -> controller -> safety supervisor -> link.
+
+One `step()` is one synchronous cycle; the harness and replay call it directly with a `ManualClock`,
+the service calls `start()` which runs `step()` on the pipeline's own thread (joined by `stop()`).
+The source's `read()` returns only the newest frame (a slow cycle skips frames, never queues them).
+
+Commands (`engage`, `disengage`, `set_value`) may come from any thread (zenoh callbacks, the MAVLink
+reader). They are checked at once, so the caller gets an immediate (accepted, reason) answer, and
+then queued; `step()` applies them at the start of its next cycle, so the tracker, smoother and
+supervisor are only ever touched by the pipeline thread. An accepted engage can still fail in
+`step()` (no fresh frame, the tracker refused the box): the cycle's record then says why.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from app.config import AppConfig
+from app.controller import Controller
+from app.errors import ConfigError, PipelineError
+from app.records import CycleRecord, SafetyDecision, SafetyState, Setpoint, TargetEstimate
+from app.safety import CycleInputs, SafetySupervisor
+from app.smoother import Smoother
+from drivers.clock import Clock
+from drivers.frames import Frame, FrameSource
+from drivers.vehicle import TrackCommand, TrackCommandKind, VehicleState
+from tracker.base import Box, Tracker, TrackerError, TrackResult
+
+log = logging.getLogger(__name__)
+
+Sink = Callable[[CycleRecord], None]
+
+
+class LinkProtocol(Protocol):
+    """The parts of `drivers.mavlink_link.MavLink` the pipeline uses."""
+
+    @property
+    def state(self) -> VehicleState: ...
+
+    def send_setpoint(self, sp: Setpoint) -> None: ...
+
+    def send_stop(self) -> None: ...
+
+    def statustext(self, text: str) -> None: ...
+
+    def set_tracking_status(self, active: bool, box_norm: tuple[float, float, float, float] | None) -> None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class _Engage:
+    cmd: TrackCommand
+
+
+@dataclass(frozen=True, slots=True)
+class _Disengage:
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class _Set:
+    config: AppConfig
+    key: str
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineStats:
+    cycles: int
+    frames: int
+    fps: float  # frames processed per second (exponential average on the pipeline clock)
+    errors: int
+    last_frame_t: float  # pipeline clock time of the last processed frame (-inf: none)
+
+
+def command_to_box(cmd: TrackCommand, width: int, height: int, point_box_size: float) -> Box:
+    """The pixel init box for a normalised RECTANGLE or POINT command, clipped to the frame."""
+    if cmd.kind is TrackCommandKind.RECTANGLE:
+        x1, y1, x2, y2 = cmd.x1 * width, cmd.y1 * height, cmd.x2 * width, cmd.y2 * height
+    elif cmd.kind is TrackCommandKind.POINT:
+        half = (cmd.radius if cmd.radius > 0 else point_box_size / 2) * height
+        x1, y1 = cmd.x1 * width - half, cmd.y1 * height - half
+        x2, y2 = cmd.x1 * width + half, cmd.y1 * height + half
+    else:
+        raise PipelineError(f"no box for a {cmd.kind.value} command")
+    x1, x2 = max(0.0, x1), min(float(width), x2)
+    y1, y2 = max(0.0, y1), min(float(height), y2)
+    return (x1, y1, max(1.0, x2 - x1), max(1.0, y2 - y1))
+
+
+def check_command(cmd: TrackCommand) -> str | None:
+    """Why a track command is malformed (None: fine). Coordinates are normalised 0..1."""
+    vals = (cmd.x1, cmd.y1, cmd.x2, cmd.y2, cmd.radius)
+    if not all(math.isfinite(v) for v in vals):
+        return "coordinates must be finite numbers"
+    if cmd.kind is TrackCommandKind.RECTANGLE:
+        if not all(0.0 <= v <= 1.0 for v in vals[:4]):
+            return f"rectangle must lie in 0..1 (normalised), got {vals[:4]}"
+        if cmd.x2 <= cmd.x1 or cmd.y2 <= cmd.y1:
+            return f"rectangle needs x1 < x2 and y1 < y2, got {vals[:4]}"
+    elif cmd.kind is TrackCommandKind.POINT:
+        if not (0.0 <= cmd.x1 <= 1.0 and 0.0 <= cmd.y1 <= 1.0):
+            return f"point must lie in 0..1 (normalised), got {(cmd.x1, cmd.y1)}"
+        if not 0.0 <= cmd.radius <= 0.5:
+            return f"point radius must be in [0, 0.5], got {cmd.radius}"
+    return None
+
+
+class FollowPipeline:
+    """Frames in, supervised setpoints out; one `CycleRecord` per cycle to every sink."""
+
+    def __init__(self, config: AppConfig, source: FrameSource, tracker: Tracker, link: Any, clock: Clock,
+                 sinks: Sequence[Sink] = ()) -> None:
+        self.config = config
+        self.source = source
+        self.tracker = tracker
+        self.link = link
+        self.clock = clock
+        self._sinks: list[Sink] = list(sinks)
+        self.smoother = Smoother(config.smoother)
+        self.controller = Controller(config.controller)
+        self.supervisor = SafetySupervisor(config.safety, config.controller, link)
+        self._commands: queue.SimpleQueue[_Engage | _Disengage | _Set] = queue.SimpleQueue()
+        self._lock = threading.Lock()  # guards the fields read by other threads below
+        self._pending_config = config  # the config after queued "set" commands (validation base)
+        self._frame: Frame | None = None
+        self._frame_size: tuple[int, int] | None = None
+        self._tracking = False
+        self._last_gcs = -math.inf
+        self._last_record: CycleRecord | None = None
+        self._cycles = 0
+        self._frames = 0
+        self._errors = 0
+        self._fps = 0.0
+        self._last_frame_t = -math.inf
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._command_decision: SafetyDecision | None = None
+        self._step_lock = threading.Lock()  # one step at a time (stepped use and the thread never overlap)
+
+    # ---------------------------------------------------------------- wiring
+    def add_sink(self, sink: Sink) -> None:
+        """Add a record consumer (telemetry, recorder). Call before start()."""
+        self._sinks.append(sink)
+
+    def attach_link_handlers(self) -> None:
+        """Let the link's MAVLink camera commands engage/stop us and its GCS heartbeats count as contact."""
+        self.link.set_track_handler(self.engage)
+        if hasattr(self.link, "on"):
+            self.link.on("HEARTBEAT", self._on_heartbeat)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        if getattr(msg, "type", None) == 6:  # MAV_TYPE_GCS
+            self.note_gcs()
+
+    # ------------------------------------------------------- thread-safe API
+    @property
+    def state(self) -> SafetyState:
+        return self.supervisor.state
+
+    @property
+    def reason(self) -> str:
+        return self.supervisor.reason
+
+    @property
+    def frame_size(self) -> tuple[int, int] | None:
+        """(width, height) of the newest frame, None before the first one."""
+        with self._lock:
+            return self._frame_size
+
+    @property
+    def last_record(self) -> CycleRecord | None:
+        with self._lock:
+            return self._last_record
+
+    @property
+    def stats(self) -> PipelineStats:
+        with self._lock:
+            return PipelineStats(self._cycles, self._frames, self._fps, self._errors, self._last_frame_t)
+
+    def note_gcs(self) -> None:
+        """A ground station was heard from (zenoh query or heartbeat, MAVLink GCS heartbeat)."""
+        now = self.clock.now()
+        with self._lock:
+            self._last_gcs = now
+
+    def engage(self, cmd: TrackCommand) -> tuple[bool, str]:
+        """Start following what `cmd` points at (or stop, for a STOP command). Any thread.
+
+        Answers at once from what can be checked now (command well-formed, vehicle in the expected
+        mode, armed, heartbeat fresh); the tracker is initialised at the start of the next step().
+        """
+        self.note_gcs()
+        if cmd.kind is TrackCommandKind.STOP:
+            return self.disengage(f"stop from {cmd.source}")
+        bad = check_command(cmd)
+        if bad is not None:
+            return False, bad
+        refused = self.supervisor.can_engage(self.link.state, self.clock.now())
+        if refused is not None:
+            return False, f"cannot follow: {refused}"
+        if self.frame_size is None:
+            return False, "cannot follow: no camera frame yet"
+        self._commands.put(_Engage(cmd))
+        return True, f"follow accepted ({cmd.kind.value} from {cmd.source})"
+
+    def disengage(self, reason: str) -> tuple[bool, str]:
+        """Stop following at the next step (zero setpoint). Any thread."""
+        self._commands.put(_Disengage(reason))
+        return True, f"stopping: {reason}"
+
+    def set_value(self, key: str, value: Any) -> tuple[bool, str]:
+        """Change one algorithm parameter ("controller.yaw_kp"), validated; applied at the next step."""
+        section = key.partition(".")[0]
+        from app.config import SETTABLE_SECTIONS
+
+        if section not in SETTABLE_SECTIONS:
+            return False, f"{key}: only {', '.join(SETTABLE_SECTIONS)} keys can be set in flight"
+        with self._lock:
+            try:
+                new = self._pending_config.with_value(key, value)
+            except ConfigError as exc:
+                return False, str(exc)
+            self._pending_config = new
+        self._commands.put(_Set(new, key))
+        return True, f"{key} = {new.get_value(key)!r}"
+
+    # ----------------------------------------------------------------- cycle
+    def step(self) -> CycleRecord | None:
+        """One cycle. Returns its record, or None when there was no new frame and nothing changed."""
+        with self._step_lock:
+            return self._step()
+
+    def _step(self) -> CycleRecord | None:
+        frame = self.source.read()
+        now = self.clock.now()
+        if frame is not None:
+            h, w = frame.image.shape[:2]
+            with self._lock:
+                self._frame = frame
+                self._frame_size = (w, h)
+        notes = self._apply_commands(now)
+        vehicle: VehicleState = self.link.state
+        result: TrackResult | None = None
+        track_ms: float | None = None
+        if frame is not None and self._tracking:
+            t0 = time.perf_counter()
+            try:
+                result = self.tracker.update(frame.image)
+            except TrackerError as exc:
+                log.error("tracker failed on frame %d: %s", frame.seq, exc)
+                notes.append(f"tracker error: {exc}")
+            track_ms = (time.perf_counter() - t0) * 1e3
+            now = self.clock.now()
+        estimate: TargetEstimate | None = None
+        if self._tracking and self._frame is not None:
+            if frame is not None:
+                measurement = result if result is not None and result.score >= self.config.safety.min_score else None
+                estimate = self.smoother.update(measurement, self._frame_size or (1, 1), frame.t_capture, now)
+            else:
+                estimate = self.smoother.predict(now)
+        proposal = None
+        if estimate is not None:
+            attitude_fresh = now - vehicle.t_attitude <= self.config.safety.attitude_timeout
+            proposal = self.controller.step(estimate, vehicle, now, attitude_fresh)
+        frame_age = now - self._frame.t_capture if self._frame is not None else math.inf
+        with self._lock:
+            gcs_age = now - self._last_gcs
+        decision = self.supervisor.cycle(CycleInputs(
+            now=now, vehicle=vehicle, frame_age=frame_age,
+            score=result.score if result is not None else None,
+            present=result.present if result is not None else None,
+            estimate_valid=estimate is not None and estimate.valid,
+            gcs_age=gcs_age, proposal=proposal,
+        ))
+        if self._command_decision is not None:  # a stop command acted before this cycle's supervision
+            if decision.transition is None and not decision.stop_sent:
+                decision = self._command_decision
+            self._command_decision = None
+        if self._tracking and not self.supervisor.engaged:
+            self._tracking = False
+            self.smoother.reset()
+            self.controller.reset()
+        self._report_tracking(result)
+        record = self._record(now, frame, result, estimate, decision, vehicle, track_ms, notes)
+        self._count(now, frame is not None)
+        if frame is None and decision.transition is None and not decision.stop_sent and not notes:
+            return None
+        for sink in self._sinks:
+            try:
+                sink(record)
+            except Exception:  # noqa: BLE001 - a broken sink (telemetry, recorder) must not stop the follow loop
+                log.exception("record sink %r failed", sink)
+        return record
+
+    def _apply_commands(self, now: float) -> list[str]:
+        notes: list[str] = []
+        while True:
+            try:
+                item = self._commands.get_nowait()
+            except queue.Empty:
+                return notes
+            if isinstance(item, _Disengage):
+                was = self.supervisor.engaged
+                decision = self.supervisor.disengage(item.reason)
+                self._tracking = False
+                if was:
+                    self._command_decision = decision
+                    notes.append(f"disengaged: {item.reason}")
+            elif isinstance(item, _Set):
+                self._apply_config(item.config)
+                notes.append(f"set {item.key}")
+            else:
+                notes.append(self._start_follow(item.cmd, now))
+
+    def _apply_config(self, cfg: AppConfig) -> None:
+        self.config = cfg
+        self.smoother.config = cfg.smoother
+        self.controller.config = cfg.controller
+        self.supervisor.config = cfg.safety
+        self.supervisor.limits = cfg.controller
+
+    def _start_follow(self, cmd: TrackCommand, now: float) -> str:
+        frame = self._frame
+        if frame is None or now - frame.t_capture > self.config.safety.max_frame_age:
+            return "engage failed: no fresh frame"
+        w, h = self._frame_size or (1, 1)
+        box = command_to_box(cmd, w, h, self.config.safety.point_box_size)
+        try:
+            self.tracker.init(frame.image, box)
+        except TrackerError as exc:
+            log.error("tracker refused the init box %s: %s", box, exc)
+            return f"engage failed: tracker refused the box: {exc}"
+        self.smoother.reset()
+        self.controller.reset(now)
+        self.smoother.update(TrackResult(box, 1.0, True), (w, h), frame.t_capture, now)
+        ok, why = self.supervisor.engage(self.link.state, now, f"follow engaged ({cmd.kind.value}, {cmd.source})")
+        self._tracking = ok
+        return why if ok else f"engage failed: {why}"
+
+    def _report_tracking(self, result: TrackResult | None) -> None:
+        if not hasattr(self.link, "set_tracking_status"):
+            return
+        active = self.supervisor.engaged and result is not None and result.present
+        box_norm = None
+        if active and result is not None and self._frame_size is not None:
+            w, h = self._frame_size
+            x, y, bw, bh = result.box
+            box_norm = tuple(min(1.0, max(0.0, v)) for v in (x / w, y / h, (x + bw) / w, (y + bh) / h))
+        self.link.set_tracking_status(active, box_norm)
+
+    def _record(self, now: float, frame: Frame | None, result: TrackResult | None,
+                estimate: TargetEstimate | None, decision: SafetyDecision, vehicle: VehicleState,
+                track_ms: float | None, notes: list[str]) -> CycleRecord:
+        extra: dict[str, Any] = {"notes": notes} if notes else {}
+        record = CycleRecord(
+            t=now,
+            seq=frame.seq if frame is not None else None,
+            t_capture=frame.t_capture if frame is not None else None,
+            frame_size=self._frame_size if frame is not None else None,
+            box=result.box if result is not None else None,
+            score=result.score if result is not None else None,
+            present=result.present if result is not None else None,
+            estimate=estimate,
+            state=decision.state,
+            reason=decision.reason,
+            setpoint=decision.sent,
+            stop_sent=decision.stop_sent,
+            transition=decision.transition,
+            latency=(self.clock.now() - frame.t_capture) if frame is not None else None,
+            track_ms=track_ms,
+            extra=extra,
+            **CycleRecord.vehicle_fields(vehicle, now),
+        )
+        with self._lock:
+            self._last_record = record
+        return record
+
+    def _count(self, now: float, had_frame: bool) -> None:
+        with self._lock:
+            self._cycles += 1
+            if had_frame:
+                if math.isfinite(self._last_frame_t) and now > self._last_frame_t:
+                    inst = 1.0 / (now - self._last_frame_t)
+                    self._fps = inst if self._fps == 0 else 0.9 * self._fps + 0.1 * inst
+                self._frames += 1
+                self._last_frame_t = now
+
+    # --------------------------------------------------------------- threads
+    def start(self, idle_wait: float = 0.002) -> None:
+        """Run step() on the pipeline's own thread until stop(). `idle_wait`: pause when no frame is new."""
+        if self._thread is not None:
+            raise PipelineError("pipeline already started")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, args=(idle_wait,), name="follow-pipeline", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the thread (joined), then stop commanding: a zero setpoint if we were following."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                log.error("pipeline thread did not stop within %.1f s", timeout)
+            self._thread = None
+        with self._step_lock:
+            self.supervisor.disengage("pipeline stopped")
+            self._tracking = False
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self, idle_wait: float) -> None:
+        while not self._stop.is_set():
+            try:
+                record = self.step()
+            except Exception:  # noqa: BLE001 - the loop must survive and stop commanding on any bug
+                log.exception("pipeline cycle failed: stopping the follow")
+                with self._lock:
+                    self._errors += 1
+                with self._step_lock:
+                    self.supervisor.disengage("internal error in the pipeline (see log)")
+                    self._tracking = False
+                record = None
+            if record is None or record.seq is None:
+                self._stop.wait(idle_wait)
