@@ -818,7 +818,10 @@ class MockVehicle:
                        | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                        | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
                        | mav.MAV_SYS_STATUS_SENSOR_RC_RECEIVER | mav.MAV_SYS_STATUS_AHRS)
-            health = sensors if ready else sensors & ~(mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_AHRS)
+            # ArduPilot reports "pre-arm checks pass" as the health bit of MAV_SYS_STATUS_PREARM_CHECK.
+            sensors |= mav.MAV_SYS_STATUS_PREARM_CHECK
+            health = sensors if ready else sensors & ~(mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_AHRS
+                                                       | mav.MAV_SYS_STATUS_PREARM_CHECK)
             return m.sys_status_encode(sensors, sensors, health, 150, 12600, 500, 80, 0, 0, 0, 0, 0, 0)
         if name == "SYSTEM_TIME":
             return m.system_time_encode(0, boot_ms)
