@@ -195,6 +195,9 @@ class MavLink:
                                               source_component=self.config.component_id, autoreconnect=True)
         except (OSError, ValueError) as e:  # serial.SerialException is an OSError
             raise LinkError(f"cannot open MAVLink link {self.config.url!r}: {e}") from e
+        except ImportError as e:  # pymavlink imports pyserial only for serial devices
+            raise LinkError(f"cannot open MAVLink link {self.config.url!r}: serial links need pyserial "
+                            f"(pip install pyserial): {e}") from e
         # MAVLink 2 from the first byte, whatever pymavlink's global MAVLINK20 switch says.
         conn.mav = mavlink.MAVLink(conn, srcSystem=self.config.system_id, srcComponent=self.config.component_id)
         conn.mav.robust_parsing = True

@@ -1,0 +1,346 @@
+"""MavLink against a second pymavlink endpoint over loopback UDP that plays ArduCopter and a ground station.
+
+Every check decodes the real bytes the link sent. The link listens on udpin:127.0.0.1:0 (a free port),
+so these tests run in parallel with anything else.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import pytest
+from pymavlink import mavutil, quaternion
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from drivers.clock import ManualClock, MonotonicClock
+from drivers.errors import LinkConfigError, LinkError
+from drivers.mavlink_link import (
+    ATTITUDE_MASK,
+    VELOCITY_YAWRATE_MASK,
+    LinkConfig,
+    MavLink,
+    euler_to_quaternion,
+    parse_url,
+)
+from drivers.vehicle import AttitudeTarget, GimbalPitchYaw, VelocityYawRate
+
+GUIDED, LOITER = 4, 5
+
+
+class Peer:
+    """A pymavlink endpoint speaking MAVLink 2 to the link from (sysid, compid)."""
+
+    def __init__(self, port: int, sysid: int, compid: int, key: bytes | None = None) -> None:
+        self.conn: Any = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
+                                                    source_component=compid)
+        self.conn.mav = mavlink.MAVLink(self.conn, srcSystem=sysid, srcComponent=compid)
+        self.conn.mav.robust_parsing = True
+        self.conn.WIRE_PROTOCOL_VERSION = "2.0"
+        self.conn.first_byte = False
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True, link_id=7)
+        self.mav: Any = self.conn.mav
+
+    def recv(self, mtype: str, cond: Callable[[Any], bool] = lambda m: True, timeout: float = 3.0) -> Any:
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            m = self.conn.recv_match(type=mtype, blocking=True, timeout=left)
+            if m is not None and cond(m):
+                return m
+        raise AssertionError(f"no {mtype} matching the condition within {timeout} s")
+
+    def drain(self) -> None:
+        while self.conn.recv_match(blocking=False) is not None:
+            pass
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def copter_heartbeat(peer: Peer, custom_mode: int = LOITER, armed: bool = False) -> None:
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    peer.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, custom_mode,
+                            mavlink.MAV_STATE_ACTIVE)
+
+
+def wait_until(pred: Callable[[], bool], timeout: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return pred()
+
+
+@pytest.fixture
+def clock() -> ManualClock:
+    return ManualClock(100.0)
+
+
+@pytest.fixture
+def link(clock: ManualClock) -> Iterator[MavLink]:
+    lk = MavLink(LinkConfig(url="udpin:127.0.0.1:0"), clock)
+    lk.start()
+    yield lk
+    lk.stop()
+
+
+@pytest.fixture
+def copter(link: MavLink) -> Iterator[Peer]:
+    """ArduCopter at (1, 1); its first heartbeat makes the link know where to send."""
+    addr = link.local_address
+    assert addr is not None
+    peer = Peer(addr[1], 1, 1)
+    copter_heartbeat(peer)
+    assert wait_until(lambda: link.state.heartbeats >= 1)
+    yield peer
+    peer.close()
+
+
+def test_identity_two_heartbeats_onboard_controller_and_camera(link: MavLink, copter: Peer) -> None:
+    seen: dict[int, Any] = {}
+    deadline = time.monotonic() + 4.0
+    while len(seen) < 2 and time.monotonic() < deadline:
+        m = copter.recv("HEARTBEAT", lambda m: m.get_srcSystem() == 1 and m.get_srcComponent() in (100, 191))
+        seen[m.get_srcComponent()] = m
+    assert seen[191].type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert seen[100].type == mavlink.MAV_TYPE_CAMERA
+    for m in seen.values():
+        assert m.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+        assert m.get_header().mlen > 0 and m.get_msgbuf()[0] == 0xFD  # MAVLink 2 on the wire
+    assert link.stats.messages_out >= 2
+
+
+def test_state_mode_armed_attitude_and_heartbeat_age(link: MavLink, copter: Peer, clock: ManualClock) -> None:
+    assert link.state.mode == "LOITER" and not link.state.armed
+    assert link.state.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert link.state.vehicle_type == mavlink.MAV_TYPE_QUADROTOR
+    assert link.state.t_heartbeat == 100.0
+    clock.advance(2.5)
+    assert link.state.heartbeat_age(clock.now()) == pytest.approx(2.5)
+
+    copter_heartbeat(copter, GUIDED, armed=True)
+    assert wait_until(lambda: link.state.heartbeats >= 2)
+    s = link.state
+    assert (s.mode, s.armed, s.t_heartbeat, s.system_id) == ("GUIDED", True, 102.5, 1)
+    assert s.heartbeat_age(clock.now()) == 0.0
+
+    copter.mav.attitude_send(1234, 0.1, -0.2, 1.5, 0.01, -0.02, 0.3)
+    assert wait_until(lambda: link.state.t_attitude == 102.5)
+    s = link.state
+    assert (s.roll, s.pitch, s.yaw) == pytest.approx((0.1, -0.2, 1.5), rel=1e-6)
+    assert (s.roll_rate, s.pitch_rate, s.yaw_rate) == pytest.approx((0.01, -0.02, 0.3), rel=1e-6)
+
+
+def test_heartbeats_from_other_components_do_not_change_vehicle_state(link: MavLink, copter: Peer) -> None:
+    gcs = Peer(link.local_address[1], 255, 190)  # type: ignore[index]
+    try:
+        got_ignored = threading.Event()
+        link.on("ATTITUDE", lambda m: got_ignored.set())
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        gcs.mav.attitude_send(0, 1.0, 1.0, 1.0, 0, 0, 0)  # from another system: ignored
+        got = threading.Event()
+        link.on("STATUSTEXT", lambda m: got.set())
+        copter.mav.statustext_send(mavlink.MAV_SEVERITY_INFO, b"sentinel")
+        assert got.wait(3.0)
+        assert link.state.heartbeats == 1 and link.state.mode == "LOITER"
+        assert got_ignored.is_set() and link.state.roll == 0.0
+    finally:
+        gcs.close()
+
+
+def test_streams_requested_with_set_message_interval_on_first_heartbeat(clock: ManualClock) -> None:
+    cfg = LinkConfig(url="udpin:127.0.0.1:0", stream_rates={"ATTITUDE": 20.0, "SYS_STATUS": 0.0})
+    with MavLink(cfg, clock) as lk:
+        peer = Peer(lk.local_address[1], 1, 1)  # type: ignore[index]
+        try:
+            copter_heartbeat(peer)
+            got = {}
+            for _ in range(2):
+                m = peer.recv("COMMAND_LONG", lambda m: m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+                got[int(m.param1)] = m
+            assert got[mavlink.MAVLINK_MSG_ID_ATTITUDE].param2 == pytest.approx(50000.0)
+            assert got[mavlink.MAVLINK_MSG_ID_SYS_STATUS].param2 == -1.0  # 0 Hz = stop
+            for m in got.values():
+                assert (m.target_system, m.target_component) == (1, 1)
+                assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 191)
+        finally:
+            peer.close()
+
+
+def test_velocity_yaw_rate_setpoint_encoding(link: MavLink, copter: Peer) -> None:
+    link.send_setpoint(VelocityYawRate(vx=1.5, vy=-0.5, vz=0.25, yaw_rate=0.3))
+    m = copter.recv("SET_POSITION_TARGET_LOCAL_NED")
+    assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 191)
+    assert (m.target_system, m.target_component) == (1, 1)
+    assert m.coordinate_frame == mavlink.MAV_FRAME_BODY_OFFSET_NED == 9
+    assert m.type_mask == VELOCITY_YAWRATE_MASK == 0x5C7
+    assert (m.vx, m.vy, m.vz, m.yaw_rate) == pytest.approx((1.5, -0.5, 0.25, 0.3), rel=1e-6)
+    assert (m.x, m.y, m.z, m.afx, m.afy, m.afz, m.yaw) == (0, 0, 0, 0, 0, 0, 0)
+
+
+def test_send_stop_is_explicit_zero_velocity_and_yaw_rate(link: MavLink, copter: Peer) -> None:
+    link.send_stop()
+    m = copter.recv("SET_POSITION_TARGET_LOCAL_NED")
+    assert m.type_mask == 0x5C7 and m.coordinate_frame == 9
+    assert (m.vx, m.vy, m.vz, m.yaw_rate) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_attitude_setpoint_encoding(link: MavLink, copter: Peer) -> None:
+    link.send_setpoint(AttitudeTarget(roll=0.1, pitch=-0.2, yaw_rate=0.4, thrust=0.6))
+    m = copter.recv("SET_ATTITUDE_TARGET")
+    assert (m.target_system, m.target_component, m.get_srcComponent()) == (1, 1, 191)
+    assert m.type_mask == ATTITUDE_MASK == 0b011  # roll and pitch rates ignored, yaw rate used
+    roll, pitch, yaw = quaternion.Quaternion(list(m.q)).euler  # pymavlink's own conversion
+    assert (roll, pitch, yaw) == pytest.approx((0.1, -0.2, 0.0), abs=1e-6)
+    assert m.body_yaw_rate == pytest.approx(0.4, rel=1e-6)
+    assert (m.body_roll_rate, m.body_pitch_rate) == (0.0, 0.0)
+    assert m.thrust == pytest.approx(0.6, rel=1e-6)
+
+
+def test_gimbal_setpoint_encoding_keeps_nan_as_leave(link: MavLink, copter: Peer) -> None:
+    link.send_setpoint(GimbalPitchYaw(pitch=-0.5, yaw=0.2))
+    m = copter.recv("GIMBAL_MANAGER_SET_PITCHYAW")
+    assert (m.target_system, m.target_component, m.get_srcComponent()) == (1, 1, 191)
+    assert m.flags == mavlink.GIMBAL_MANAGER_FLAGS_ROLL_LOCK | mavlink.GIMBAL_MANAGER_FLAGS_PITCH_LOCK
+    assert m.gimbal_device_id == 0
+    assert (m.pitch, m.yaw) == pytest.approx((-0.5, 0.2), rel=1e-6)
+    assert math.isnan(m.pitch_rate) and math.isnan(m.yaw_rate)
+
+
+def test_non_finite_or_out_of_range_setpoint_is_refused_and_nothing_sent(link: MavLink, copter: Peer) -> None:
+    with pytest.raises(LinkError, match="vx is nan"):
+        link.send_setpoint(VelocityYawRate(float("nan"), 0, 0, 0))
+    with pytest.raises(LinkError, match="thrust"):
+        link.send_setpoint(AttitudeTarget(0, 0, 0, thrust=1.5))
+    with pytest.raises(LinkError, match="not a setpoint"):
+        link.send_setpoint("fly")  # type: ignore[arg-type]
+    link.send_setpoint(VelocityYawRate(0.7, 0, 0, 0))
+    m = copter.recv("SET_POSITION_TARGET_LOCAL_NED")
+    assert m.vx == pytest.approx(0.7)  # the first setpoint on the wire is the valid one
+
+
+def test_set_mode_waits_for_ack(link: MavLink, copter: Peer) -> None:
+    with ThreadPoolExecutor(1) as ex:
+        fut = ex.submit(link.set_mode, "guided", 3.0)
+        cmd = copter.recv("COMMAND_LONG", lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE)
+        assert (cmd.target_system, cmd.target_component) == (1, 1)
+        assert cmd.param1 == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and cmd.param2 == GUIDED
+        copter.mav.command_ack_send(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
+        assert fut.result(timeout=4.0) is True
+
+
+def test_set_mode_refused_or_silent_returns_false(link: MavLink, copter: Peer) -> None:
+    with ThreadPoolExecutor(1) as ex:
+        fut = ex.submit(link.set_mode, "GUIDED", 3.0)
+        copter.recv("COMMAND_LONG", lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE)
+        copter.mav.command_ack_send(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_DENIED, 0, 0, 1, 191)
+        assert fut.result(timeout=4.0) is False
+    assert link.set_mode("GUIDED", timeout=0.2) is False  # nobody answers
+    with pytest.raises(LinkError, match="unknown ArduCopter mode 'WARP'"):
+        link.set_mode("WARP")
+
+
+def test_set_mode_confirmed_by_heartbeat_without_ack(link: MavLink, copter: Peer) -> None:
+    with ThreadPoolExecutor(1) as ex:
+        fut = ex.submit(link.set_mode, "GUIDED", 3.0)
+        copter.recv("COMMAND_LONG", lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE)
+        copter_heartbeat(copter, GUIDED)
+        assert fut.result(timeout=4.0) is True
+
+
+def test_statustext_short_and_chunked(link: MavLink, copter: Peer) -> None:
+    link.statustext("follow engaged", mavlink.MAV_SEVERITY_NOTICE)
+    m = copter.recv("STATUSTEXT")
+    assert (m.text, m.severity, m.get_srcComponent()) == ("follow engaged", mavlink.MAV_SEVERITY_NOTICE, 191)
+    long = "target lost for 2.0 s, holding position and waiting for the ground station to reselect"
+    link.statustext(long, mavlink.MAV_SEVERITY_WARNING)
+    parts = [copter.recv("STATUSTEXT") for _ in range(2)]
+    assert [p.chunk_seq for p in parts] == [0, 1] and parts[0].id == parts[1].id != 0
+    assert "".join(p.text for p in parts) == long
+
+
+def test_handler_map_subscribe_unsubscribe_and_faulty_handler(link: MavLink, copter: Peer) -> None:
+    got: list[int] = []
+    unsubscribe = link.on("GLOBAL_POSITION_INT", lambda m: got.append(m.relative_alt))
+
+    def faulty(msg: Any) -> None:
+        raise RuntimeError("handler bug")
+
+    link.on("GLOBAL_POSITION_INT", faulty)  # raises: counted, logged, reader keeps going
+    sentinel = threading.Event()
+    link.on("SYSTEM_TIME", lambda m: sentinel.set())
+    copter.mav.global_position_int_send(0, 0, 0, 0, 12000, 0, 0, 0, 0)
+    assert wait_until(lambda: got == [12000])
+    unsubscribe()
+    copter.mav.global_position_int_send(0, 0, 0, 0, 13000, 0, 0, 0, 0)
+    copter.mav.system_time_send(0, 0)
+    assert sentinel.wait(3.0)  # arrives after the second GLOBAL_POSITION_INT
+    assert got == [12000]
+    assert link.stats.handler_errors == 2
+    assert link.stats.messages_in >= 4
+
+
+def test_stop_joins_threads_and_refuses_sends(clock: ManualClock) -> None:
+    lk = MavLink(LinkConfig(url="udpin:127.0.0.1:0"), clock)
+    lk.start()
+    names = {t.name for t in threading.enumerate()}
+    assert {"mavlink-reader", "mavlink-ticker"} <= names
+    lk.stop()
+    lk.stop()
+    assert not any(t.name.startswith("mavlink-") and t.is_alive() for t in threading.enumerate())
+    with pytest.raises(LinkError, match="not started"):
+        lk.send_stop()
+
+
+def test_real_clock_heartbeat_age_grows() -> None:
+    clock = MonotonicClock()
+    with MavLink(LinkConfig(url="udpin:127.0.0.1:0"), clock) as lk:
+        peer = Peer(lk.local_address[1], 1, 1)  # type: ignore[index]
+        try:
+            copter_heartbeat(peer)
+            assert wait_until(lambda: lk.state.heartbeats == 1)
+            age0 = lk.state.heartbeat_age(clock.now())
+            time.sleep(0.02)
+            assert lk.state.heartbeat_age(clock.now()) > age0 >= 0
+        finally:
+            peer.close()
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"url": ""}, "url"),
+    ({"system_id": 0}, "system_id"),
+    ({"camera_component_id": 191}, "camera_component_id"),
+    ({"heartbeat_hz": 0}, "heartbeat_hz"),
+    ({"stream_rates": {"NOT_A_MESSAGE": 1.0}}, "NOT_A_MESSAGE"),
+    ({"stream_rates": {"ATTITUDE": -1.0}}, "stream_rates.ATTITUDE"),
+    ({"tracking_status_hz": float("nan")}, "tracking_status_hz"),
+])
+def test_link_config_rejects_bad_values_naming_the_field(kwargs: dict[str, Any], field: str) -> None:
+    with pytest.raises(LinkConfigError, match=field):
+        LinkConfig(**kwargs)
+
+
+def test_parse_url_serial_baud_suffix() -> None:
+    assert parse_url("/dev/serial0:921600", 57600) == ("/dev/serial0", 921600)
+    assert parse_url("/dev/ttyAMA0", 57600) == ("/dev/ttyAMA0", 57600)
+    assert parse_url("udpin:0.0.0.0:14550", 57600) == ("udpin:0.0.0.0:14550", 57600)
+    with pytest.raises(LinkConfigError):
+        parse_url("/dev/serial0:fast", 57600)
+
+
+def test_unopenable_serial_device_is_a_link_error(clock: ManualClock) -> None:
+    lk = MavLink(LinkConfig(url="/dev/nonexistent-serial:115200"), clock)
+    with pytest.raises(LinkError, match="nonexistent-serial"):
+        lk.start()
+
+
+def test_euler_to_quaternion_matches_pymavlink() -> None:
+    for r, p, y in [(0.0, 0.0, 0.0), (0.3, -0.2, 1.0), (-1.0, 0.5, -2.5)]:
+        q = euler_to_quaternion(r, p, y)
+        assert q == pytest.approx(tuple(quaternion.Quaternion([r, p, y]).q), abs=1e-12)
