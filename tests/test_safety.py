@@ -1,0 +1,422 @@
+"""Safety supervisor through the real pipeline and real MAVLink bytes over loopback UDP.
+
+A pymavlink endpoint in the test plays ArduCopter (HEARTBEAT in GUIDED and armed, ATTITUDE) and
+decodes everything the app sends. Time is a ManualClock stepped one frame period at a time, so
+"stops within one frame period plus the grace" is checked in simulated seconds, never wall time.
+`Copter` and `Rig` are also used by test_pipeline, test_gcs and test_service.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from app.config import AppConfig, SafetyConfig
+from app.pipeline import FollowPipeline
+from app.records import CycleRecord, SafetyState
+from app.safety import clamp_setpoint
+from drivers.clock import ManualClock
+from drivers.frames import Frame, SourceStats
+from drivers.mavlink_link import LinkConfig, MavLink
+from drivers.vehicle import AttitudeTarget, TrackCommand, TrackCommandKind, VelocityYawRate
+from tracker.base import Box, TrackResult
+
+FPS = 30.0
+DT = 1.0 / FPS
+W, H = 480, 270
+GUIDED = 4
+LOITER = 5
+WAIT = 5.0  # real seconds to wait for a UDP packet (a bound, not a measured time)
+
+
+class Copter:
+    """ArduCopter as seen over MAVLink: heartbeats and attitude out, everything received kept in order."""
+
+    def __init__(self, link_port: int) -> None:
+        self.conn: Any = mavutil.mavlink_connection(f"udpout:127.0.0.1:{link_port}", source_system=1,
+                                                    source_component=1, dialect="ardupilotmega")
+        self.conn.mav = mav.MAVLink(self.conn, srcSystem=1, srcComponent=1)
+        self.received: list[Any] = []
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="copter", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.conn.close()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            if msg is None or msg.get_type() == "BAD_DATA":
+                continue
+            with self._cond:
+                self.received.append(msg)
+                self._cond.notify_all()
+
+    def heartbeat(self, custom_mode: int = GUIDED, armed: bool = True) -> None:
+        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        self.conn.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, custom_mode,
+                                     mav.MAV_STATE_ACTIVE)
+
+    def attitude(self, yaw_rate: float = 0.0, pitch: float = 0.0) -> None:
+        self.conn.mav.attitude_send(0, 0.0, pitch, 0.0, 0.0, 0.0, yaw_rate)
+
+    def wait_for(self, pred: Callable[[Any], bool], start: int = 0) -> Any:
+        """The first message from index `start` on that satisfies pred (waits, bounded)."""
+        deadline = time.monotonic() + WAIT
+        with self._cond:
+            while True:
+                for m in self.received[start:]:
+                    if pred(m):
+                        return m
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError("the copter never received the expected message")
+                self._cond.wait(left)
+
+    def mark(self) -> int:
+        with self._cond:
+            return len(self.received)
+
+    def setpoints(self, start: int = 0, end: int | None = None) -> list[Any]:
+        with self._cond:
+            msgs = self.received[start:end]
+        return [m for m in msgs if m.get_type() in ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")]
+
+    def texts(self) -> list[str]:
+        with self._cond:
+            return [m.text for m in self.received if m.get_type() == "STATUSTEXT"]
+
+
+class ScriptedSource:
+    """Frames on demand at the clock's time; `stall=True` delivers nothing (a frozen camera)."""
+
+    def __init__(self, clock: ManualClock) -> None:
+        self.clock = clock
+        self.seq = 0
+        self.stall = False
+        self.image = np.full((H, W, 3), 90, np.uint8)
+
+    def open(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    @property
+    def stats(self) -> SourceStats:
+        return SourceStats(frames=self.seq)
+
+    def read(self) -> Frame | None:
+        if self.stall:
+            return None
+        self.seq += 1
+        return Frame(self.image, self.clock.now(), self.seq)
+
+
+class ScriptedTracker:
+    """Returns `box` with `score`; the test moves the box and changes the score."""
+
+    name = "scripted"
+
+    def __init__(self) -> None:
+        self.box: Box = (0.0, 0.0, 1.0, 1.0)
+        self.score = 0.9
+        self.present = True
+        self.inits: list[Box] = []
+
+    def init(self, frame: np.ndarray, box: Box) -> None:
+        self.box = box
+        self.inits.append(box)
+
+    def update(self, frame: np.ndarray) -> TrackResult:
+        return TrackResult(self.box, self.score, self.present)
+
+
+@dataclass
+class Rig:
+    clock: ManualClock
+    link: MavLink
+    copter: Copter
+    source: ScriptedSource
+    tracker: ScriptedTracker
+    pipeline: FollowPipeline
+    records: list[CycleRecord]
+
+    def sync_vehicle(self, custom_mode: int = GUIDED, armed: bool = True, yaw_rate: float = 0.0) -> None:
+        """Send one heartbeat + attitude and wait until the link has taken them in."""
+        n = self.link.state.heartbeats
+        self.copter.attitude(yaw_rate=yaw_rate)
+        self.copter.heartbeat(custom_mode, armed)
+        deadline = time.monotonic() + WAIT
+        while self.link.state.heartbeats <= n:
+            if time.monotonic() > deadline:
+                raise AssertionError("link never saw the copter's heartbeat")
+            time.sleep(0.002)
+        deadline = time.monotonic() + WAIT
+        while not math.isclose(self.link.state.yaw_rate, yaw_rate, abs_tol=1e-6):
+            if time.monotonic() > deadline:
+                raise AssertionError("link never saw the copter's attitude")
+            time.sleep(0.002)
+
+    def tick(self, heartbeat: bool = True) -> CycleRecord | None:
+        """One frame period: advance the clock, (optionally) a fresh heartbeat, one pipeline step."""
+        self.clock.advance(DT)
+        if heartbeat and self.link.state.heartbeat_age(self.clock.now()) > 0.5:
+            self.sync_vehicle()
+        return self.pipeline.step()
+
+    def engage_right(self) -> None:
+        """Engage on a target right of centre and run until setpoints flow."""
+        self.tracker.box = (300.0, 110.0, 60.0, 60.0)
+        self.pipeline.step()  # first frame
+        ok, why = self.pipeline.engage(TrackCommand(TrackCommandKind.RECTANGLE, 300 / W, 110 / H, 360 / W, 170 / H))
+        assert ok, why
+        for _ in range(5):
+            self.tick()
+        assert self.pipeline.state is SafetyState.ENGAGED
+
+    def flush(self) -> int:
+        """Wait until everything the link sent so far has reached the copter; returns the copter's index."""
+        self.link.statustext("FLUSH")
+        self.copter.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text == "FLUSH")
+        return self.copter.mark()
+
+
+def make_rig(config: AppConfig | None = None) -> Iterator[Rig]:
+    clock = ManualClock(1000.0)
+    link = MavLink(LinkConfig(url="udpin:127.0.0.1:0", stream_rates={}), clock)
+    link.start()
+    addr = link.local_address
+    assert addr is not None
+    copter = Copter(addr[1])
+    source = ScriptedSource(clock)
+    tracker = ScriptedTracker()
+    records: list[CycleRecord] = []
+    pipeline = FollowPipeline(config or AppConfig(), source, tracker, link, clock, sinks=[records.append])
+    rig = Rig(clock, link, copter, source, tracker, pipeline, records)
+    try:
+        rig.sync_vehicle()
+        yield rig
+    finally:
+        pipeline.stop()
+        link.stop()
+        copter.close()
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    yield from make_rig()
+
+
+def is_zero(m: Any) -> bool:
+    return m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and m.vx == 0 and m.vy == 0 and m.vz == 0 and m.yaw_rate == 0
+
+
+def run_until_stopped(rig: Rig, max_ticks: int, **tick: Any) -> tuple[int, CycleRecord]:
+    """Step until a cycle no longer commands motion; returns (ticks, that record)."""
+    for i in range(1, max_ticks + 1):
+        rec = rig.tick(**tick)
+        if rec is not None and (rec.stop_sent or rec.state in (SafetyState.IDLE, SafetyState.LOST,
+                                                                 SafetyState.HOLD)):
+            return i, rec
+    raise AssertionError(f"still commanding after {max_ticks} frame periods")
+
+
+def assert_stopped(rig: Rig, zero_expected: bool = True, ticks: int = 5) -> None:
+    """The last setpoint the copter got is the explicit zero (or none came since `start`), and no motion follows."""
+    m1 = rig.flush()
+    if zero_expected:
+        before = rig.copter.setpoints(0, m1)
+        assert before and is_zero(before[-1]), "the last setpoint before the stop was not a zero"
+    for _ in range(ticks):
+        rig.tick()
+    end = rig.flush()
+    moving = [m for m in rig.copter.setpoints(m1, end) if not is_zero(m)]
+    assert moving == [], f"motion setpoints after the stop: {moving}"
+
+
+# ----------------------------------------------------------------------------------------- tests
+def test_engaged_setpoints_reach_the_copter_bounded_and_turning_toward_the_target(rig: Rig) -> None:
+    start = rig.copter.mark()
+    rig.engage_right()
+    for _ in range(30):
+        rig.tick()
+    end = rig.flush()
+    sps = [m for m in rig.copter.setpoints(start, end) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(sps) >= 10
+    for i, m in enumerate(sps):
+        assert m.coordinate_frame == mav.MAV_FRAME_BODY_OFFSET_NED
+        assert m.type_mask == 0x5C7
+        # target right of centre -> clockwise; the first setpoint starts the acceleration ramp at zero
+        assert (0 if i == 0 else 1e-3) <= m.yaw_rate <= AppConfig().controller.max_yaw_rate + 1e-6
+        assert abs(m.vx) <= AppConfig().controller.max_forward + 1e-6 and m.vz == 0
+    assert any("ENGAGED" in t for t in rig.copter.texts())
+
+
+def test_target_left_of_centre_turns_counter_clockwise(rig: Rig) -> None:
+    rig.pipeline.step()
+    rig.tracker.box = (40.0, 110.0, 60.0, 60.0)
+    ok, why = rig.pipeline.engage(TrackCommand(TrackCommandKind.RECTANGLE, 40 / W, 110 / H, 100 / W, 170 / H))
+    assert ok, why
+    recs = [rig.tick() for _ in range(10)]
+    sent = [r.setpoint for r in recs if r is not None and r.setpoint is not None]
+    assert len(sent) >= 2 and all(isinstance(s, VelocityYawRate) for s in sent)
+    assert sent[0].yaw_rate <= 0 and all(s.yaw_rate < 0 for s in sent[1:])  # type: ignore[union-attr]
+
+
+def test_stale_frames_stop_within_one_frame_period_plus_max_age(rig: Rig) -> None:
+    rig.engage_right()
+    rig.source.stall = True
+    t0 = rig.clock.now()
+    _, rec = run_until_stopped(rig, 60)
+    assert rec.state is SafetyState.HOLD and "frames stale" in rec.reason
+    assert rec.stop_sent
+    assert rec.t - t0 <= DT + AppConfig().safety.max_frame_age + 1e-9
+    assert_stopped(rig)
+    # frames come back: following resumes by itself (a stale camera is not a pilot decision)
+    rig.source.stall = False
+    recs = [rig.tick() for _ in range(3)]
+    assert recs[-1] is not None and recs[-1].state is SafetyState.ENGAGED
+
+
+def test_low_objectness_coasts_then_stops_after_the_grace(rig: Rig) -> None:
+    rig.engage_right()
+    grace = AppConfig().safety.coast_time
+    rig.tracker.score = 0.1
+    coasting = [rig.tick() for _ in range(4)]
+    t0 = coasting[0].t if coasting[0] is not None else math.nan  # the first weak frame
+    assert all(r is not None and r.state is SafetyState.COASTING for r in coasting)
+    sent = [r.setpoint for r in coasting if r is not None and r.setpoint is not None]
+    assert sent and all(isinstance(s, VelocityYawRate) and s.vx == 0.0 and s.yaw_rate > 0 for s in sent)
+    _, rec = run_until_stopped(rig, 100)
+    assert rec.state is SafetyState.LOST and rec.stop_sent
+    assert rec.t - t0 <= DT + grace + 1e-9
+    assert rec.t - t0 > grace - DT  # it did coast for the grace period
+    assert_stopped(rig)
+    # a confident track again -> back to following
+    rig.tracker.score = 0.9
+    again = rig.tick()
+    assert again is not None and again.state is SafetyState.ENGAGED
+
+
+def test_autopilot_heartbeat_lost_disengages(rig: Rig) -> None:
+    rig.engage_right()
+    t_last = rig.link.state.t_heartbeat
+    _, rec = run_until_stopped(rig, 200, heartbeat=False)
+    timeout = AppConfig().safety.heartbeat_timeout
+    assert rec.state is SafetyState.IDLE and "heartbeat lost" in rec.reason
+    assert rec.t - t_last <= timeout + DT + 1e-9
+    assert rec.stop_sent
+    assert_stopped(rig, ticks=0)
+
+
+def test_pilot_mode_change_disengages_at_once_and_never_reengages(rig: Rig) -> None:
+    rig.engage_right()
+    rig.sync_vehicle(custom_mode=LOITER)
+    start = rig.flush()
+    rec = rig.pipeline.step()  # the very next cycle
+    assert rec is not None and rec.state is SafetyState.IDLE and "LOITER" in rec.reason
+    assert not rec.stop_sent  # nothing at all is sent to a vehicle the pilot took back
+    # pilot switches back to GUIDED: the app stays idle until told again
+    rig.sync_vehicle(custom_mode=GUIDED)
+    for _ in range(10):
+        r = rig.tick()
+        assert r is not None and r.state is SafetyState.IDLE and r.setpoint is None
+    end = rig.flush()
+    assert rig.copter.setpoints(start, end) == []
+    assert any("LOITER" in t for t in rig.copter.texts())
+
+
+def test_disarm_disengages(rig: Rig) -> None:
+    rig.engage_right()
+    rig.sync_vehicle(armed=False)
+    start = rig.flush()
+    rec = rig.pipeline.step()
+    assert rec is not None and rec.state is SafetyState.IDLE and "disarmed" in rec.reason
+    end = rig.flush()
+    assert rig.copter.setpoints(start, end) == []
+
+
+def test_engage_refused_unless_guided_and_armed(rig: Rig) -> None:
+    rig.pipeline.step()
+    cmd = TrackCommand(TrackCommandKind.RECTANGLE, 0.4, 0.4, 0.5, 0.5)
+    rig.sync_vehicle(custom_mode=LOITER)
+    ok, why = rig.pipeline.engage(cmd)
+    assert not ok and "LOITER" in why and "GUIDED" in why
+    rig.sync_vehicle(armed=False)
+    ok, why = rig.pipeline.engage(cmd)
+    assert not ok and "disarmed" in why
+
+
+@pytest.mark.parametrize("policy", ["hold", "disengage"])
+def test_ground_station_loss_policy(policy: str) -> None:
+    cfg = AppConfig().with_value("safety.gcs_loss_policy", policy).with_value("safety.gcs_timeout", 1.0)
+    for rig in make_rig(cfg):
+        rig.engage_right()  # the engage command counts as ground-station contact
+        t0 = rig.pipeline.stats.last_frame_t
+        _, rec = run_until_stopped(rig, 100)
+        expected = SafetyState.HOLD if policy == "hold" else SafetyState.IDLE
+        assert rec.state is expected and "ground station lost" in rec.reason
+        assert rec.t - t0 <= 1.0 + 6 * DT  # engage happened 5 ticks before t0... bounded by timeout + a frame
+        assert rec.stop_sent
+        if policy == "hold":
+            rig.pipeline.note_gcs()
+            r = rig.tick()
+            assert r is not None and r.state is SafetyState.ENGAGED
+
+
+def test_ground_station_loss_ignored_by_default(rig: Rig) -> None:
+    rig.engage_right()
+    for _ in range(int(AppConfig().safety.gcs_timeout / DT) + 10):
+        r = rig.tick()
+        assert r is not None and r.state is SafetyState.ENGAGED
+
+
+def test_stop_command_sends_zero_and_idles(rig: Rig) -> None:
+    rig.engage_right()
+    ok, _ = rig.pipeline.engage(TrackCommand(TrackCommandKind.STOP, source="zenoh"))
+    assert ok
+    rec = rig.tick()
+    assert rec is not None and rec.state is SafetyState.IDLE and rec.stop_sent
+    assert_stopped(rig)
+
+
+def test_lost_too_long_disengages() -> None:
+    cfg = AppConfig().with_value("safety.lost_timeout", 1.0)
+    for rig in make_rig(cfg):
+        rig.engage_right()
+        rig.tracker.present = False
+        states = []
+        for _ in range(int((cfg.safety.coast_time + 1.0) / DT) + 5):
+            r = rig.tick()
+            assert r is not None
+            states.append(r.state)
+        assert states[-1] is SafetyState.IDLE
+        assert SafetyState.LOST in states
+
+
+def test_clamp_bounds_every_field() -> None:
+    limits = AppConfig().controller
+    sp = clamp_setpoint(VelocityYawRate(50.0, 3.0, -4.0, -9.0), limits)
+    assert sp == VelocityYawRate(limits.max_forward, 0.0, 0.0, -limits.max_yaw_rate)
+    sp = clamp_setpoint(VelocityYawRate(math.nan, 0.0, 0.0, math.inf), limits)
+    assert isinstance(sp, VelocityYawRate) and sp.vx == 0.0 and sp.yaw_rate == limits.max_yaw_rate
+    att = clamp_setpoint(AttitudeTarget(roll=1.0, pitch=-1.0, yaw_rate=0.1, thrust=0.95), limits)
+    assert isinstance(att, AttitudeTarget)
+    assert att.roll == 0.0 and att.pitch == -math.radians(limits.max_pitch_deg) and att.thrust == 0.7
+
+
+def test_safety_config_replace_keeps_types() -> None:
+    s = replace(SafetyConfig(), min_score=0.7)
+    assert s.min_score == 0.7
