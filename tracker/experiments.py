@@ -1,0 +1,417 @@
+"""The BOBBY2 paper's two run-time experiments, one command each: ``tu3-follow experiment ...``.
+
+* ``distractors``: the exemplar buffer is explicitly filled with non-semantic distractors (background
+  crops of the init frame, the target's size, away from it) in 0/25/50/75 % of its slots, and the
+  success rate is reported at overlap 0.25/0.50/0.75/0.90 as in the paper's table. The other slots
+  start as copies of the init exemplar, so the fraction holds from the first frame; after every
+  buffer refresh the distractors are put back in the last slots (the FIFO would push them out).
+* ``dropping``: every η-th frame is dropped (η in off/10/5/3/2); AO, SR50, the share of frames
+  dropped and the measured speed-up (mean ``update()`` time without dropping / with) against the
+  paper's formula SF = η / (η - 1).
+
+Both go through `tracker.evaluation.evaluate` (the same protocol and metrics as ``tu3-follow eval``)
+on the validation videos by default, print a table and write a JSON report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tracker.base import Box, TrackerError, TrackerUnavailable, TrackResult
+from tracker.datasets import DatasetError, Sequence, open_dataset
+
+log = logging.getLogger(__name__)
+
+DISTRACTOR_PERCENTS = (0, 25, 50, 75)
+SR_THRESHOLDS = (0.25, 0.50, 0.75, 0.90)
+ETAS: tuple[int | None, ...] = (None, 10, 5, 3, 2)
+
+
+class ExperimentError(Exception):
+    """An experiment cannot run as asked (bad option, too few buffer slots, no sequences)."""
+
+
+# ----------------------------------------------------------------------------------- tracker wrappers
+class DistractorBufferTracker:
+    """Wraps a `Bobby2Tracker` so that the last `n_distractors` buffer slots hold background patches."""
+
+    def __init__(self, tracker: Any, n_distractors: int, seed: int = 0) -> None:
+        active = tracker.buffer.active
+        if not 0 <= n_distractors < active:
+            raise ExperimentError(
+                f"{n_distractors} distractor slots do not fit a buffer of {active} active slots "
+                "(slot 0 must keep the init exemplar)"
+            )
+        self.inner = tracker
+        self.name = f"{tracker.name}+{n_distractors}d"
+        self.n = n_distractors
+        self._rng = np.random.default_rng(seed)
+        self._distractors: list[np.ndarray] = []
+        self.distractor_boxes: list[Box] = []
+
+    @property
+    def last_timings(self) -> dict[str, float]:
+        timings: dict[str, float] = self.inner.last_timings
+        return timings
+
+    def init(self, frame: np.ndarray, box: Box) -> None:
+        self.inner.init(frame, box)
+        buf = self.inner.buffer
+        first = buf.zbuf[0, 0].copy()
+        for k in range(1, buf.active):
+            buf.set_slot(k, first)
+        self.distractor_boxes = background_boxes(frame.shape[1], frame.shape[0], box, self.n, self._rng)
+        self._distractors = [self.inner.exemplar_features(frame, b) for b in self.distractor_boxes]
+        self._impose()
+
+    def _impose(self) -> None:
+        buf = self.inner.buffer
+        for k, feat in enumerate(self._distractors):
+            buf.set_slot(buf.active - 1 - k, feat)
+
+    def update(self, frame: np.ndarray) -> TrackResult:
+        before = self.inner.buffer.refresh_count
+        result: TrackResult = self.inner.update(frame)
+        if self.inner.buffer.refresh_count != before:
+            self._impose()
+        return result
+
+
+def background_boxes(width: int, height: int, target: Box, n: int, rng: np.random.Generator) -> list[Box]:
+    """`n` target-sized boxes inside the frame whose context crops miss the target (best effort)."""
+    x, y, w, h = target
+    w, h = min(w, width - 1.0), min(h, height - 1.0)
+    # Keep clear of the target and the context around it (2x the box in each direction).
+    keep_out = (x - 1.5 * w, y - 1.5 * h, x + 2.5 * w, y + 2.5 * h)
+    boxes: list[Box] = []
+    for _ in range(n):
+        best: Box | None = None
+        for _attempt in range(200):
+            bx = float(rng.uniform(0, max(width - w, 1.0)))
+            by = float(rng.uniform(0, max(height - h, 1.0)))
+            best = (bx, by, w, h)
+            clear = bx + w < keep_out[0] or bx > keep_out[2] or by + h < keep_out[1] or by > keep_out[3]
+            if clear:
+                break
+        if best is None:  # pragma: no cover - the loop always runs
+            raise ExperimentError("could not place a background box")
+        boxes.append(best)
+    return boxes
+
+
+@dataclass
+class UpdateClock:
+    """Sums the time spent in `update()` of the trackers it wraps (mean, not median: dropping is bimodal)."""
+
+    seconds: float = 0.0
+    frames: int = 0
+    dropped: int = 0
+
+
+class TimedTracker:
+    """Times `update()` of the wrapped tracker into an `UpdateClock` and counts dropped frames."""
+
+    def __init__(self, tracker: Any, clock: UpdateClock) -> None:
+        self.inner = tracker
+        self.name = tracker.name
+        self.clock = clock
+
+    @property
+    def last_timings(self) -> dict[str, float]:
+        timings: dict[str, float] = self.inner.last_timings
+        return timings
+
+    def init(self, frame: np.ndarray, box: Box) -> None:
+        self.inner.init(frame, box)
+
+    def update(self, frame: np.ndarray) -> TrackResult:
+        t0 = time.perf_counter()
+        result: TrackResult = self.inner.update(frame)
+        self.clock.seconds += time.perf_counter() - t0
+        self.clock.frames += 1
+        if self.inner.last_timings.get("dropped", 0.0) == 1.0:
+            self.clock.dropped += 1
+        return result
+
+
+# ----------------------------------------------------------------------------------- experiments
+@dataclass(frozen=True)
+class ExperimentSetup:
+    """What to run the experiments on: a model stem (or a tracker name) and base parameters."""
+
+    model: Path
+    name: str
+    threads: int = 1
+    xi: int = 10
+    max_frames: int | None = None
+    progress: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def tracker(self, **overrides: Any) -> Any:
+        from tracker.bobby2 import Bobby2Params, Bobby2Tracker
+
+        params = dataclasses.replace(Bobby2Params(model=self.model, threads=self.threads, xi=self.xi), **overrides)
+        return Bobby2Tracker(params, name=self.name)
+
+
+def sr_at(curve: list[float | None], threshold: float) -> float | None:
+    """SR at `threshold` read off evaluate()'s 101-point success curve (IoU strictly above it)."""
+    from tracker.metrics import THRESHOLDS
+
+    i = int(np.argmin(np.abs(THRESHOLDS - threshold)))
+    v = curve[i]
+    return None if v is None else float(v)
+
+
+def run_distractors(
+    setup: ExperimentSetup, sequences: list[Sequence], percents: tuple[int, ...] = DISTRACTOR_PERCENTS
+) -> list[dict[str, Any]]:
+    """One row per distractor percentage: SR at 0.25/0.50/0.75/0.90, AO, and the slots replaced."""
+    from tqdm import tqdm
+
+    from tracker.evaluation import evaluate
+
+    probe = setup.tracker()
+    beta = probe.buffer.active
+    rows = []
+    for pct in tqdm(percents, desc="distractors", unit="setting", disable=not setup.progress):
+        n = int(round(pct / 100.0 * beta))
+        if not 0 <= n < beta:
+            raise ExperimentError(f"{pct} % of a {beta}-slot buffer leaves no slot for the init exemplar")
+        seeds = iter(range(10_000))
+
+        def factory(n: int = n, seeds: Any = seeds) -> DistractorBufferTracker:
+            return DistractorBufferTracker(setup.tracker(), n, seed=next(seeds))
+
+        res = evaluate(factory, sequences, name=f"{pct}%", max_frames=setup.max_frames, progress=setup.progress)
+        row = {"distractor_pct": pct, "distractor_slots": n, "beta": beta, "AO": res["AO"]}
+        for t in SR_THRESHOLDS:
+            row[f"SR{int(round(t * 100)):02d}"] = sr_at(res["curve"], t)
+        row["TPR"] = res.get("TPR")
+        row["sequences"] = {k: {"AO": v["AO"], "SR50": v["SR50"]} for k, v in res["sequences"].items()}
+        rows.append(row)
+    return rows
+
+
+def run_dropping(
+    setup: ExperimentSetup, sequences: list[Sequence], etas: tuple[int | None, ...] = ETAS
+) -> list[dict[str, Any]]:
+    """One row per η: AO, SR50, dropped share, mean ms per update, measured and formula speed-up."""
+    from tqdm import tqdm
+
+    from tracker.evaluation import evaluate
+
+    rows: list[dict[str, Any]] = []
+    base_ms: float | None = None
+    for eta in tqdm(etas, desc="dropping", unit="setting", disable=not setup.progress):
+        clock = UpdateClock()
+
+        def factory(eta: int | None = eta, clock: UpdateClock = clock) -> TimedTracker:
+            return TimedTracker(setup.tracker(eta=eta), clock)
+
+        label = "off" if not eta else str(eta)
+        res = evaluate(factory, sequences, name=f"eta={label}", max_frames=setup.max_frames, progress=setup.progress)
+        ms = clock.seconds / max(clock.frames, 1) * 1e3
+        if not eta:
+            base_ms = ms
+        rows.append(
+            {
+                "eta": eta,
+                "AO": res["AO"],
+                "SR50": res["SR50"],
+                "SR75": res["SR75"],
+                "dropped_share": clock.dropped / max(clock.frames, 1),
+                "ms_per_update_mean": ms,
+                "speedup_measured": (base_ms / ms) if (base_ms is not None and ms > 0) else None,
+                "speedup_formula": (eta / (eta - 1)) if eta else 1.0,
+                "frames": clock.frames,
+            }
+        )
+    if base_ms is None:
+        for row in rows:
+            row["speedup_measured"] = None
+    return rows
+
+
+# ----------------------------------------------------------------------------------- tables
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def markdown_table(headers: list[str], rows: list[list[Any]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "| " + " | ".join("---" for _ in headers) + " |"]
+    lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def distractor_table(rows: list[dict[str, Any]]) -> str:
+    return markdown_table(
+        ["% distractor", "slots", "SR@0.25", "SR@0.50", "SR@0.75", "SR@0.90", "AO"],
+        [[r["distractor_pct"], r["distractor_slots"], r["SR25"], r["SR50"], r["SR75"], r["SR90"], r["AO"]] for r in rows],
+    )
+
+
+def dropping_table(rows: list[dict[str, Any]]) -> str:
+    return markdown_table(
+        ["eta", "AO", "SR50", "SR75", "dropped", "ms/update", "speed-up", "eta/(eta-1)"],
+        [
+            [
+                r["eta"] or "off",
+                r["AO"],
+                r["SR50"],
+                r["SR75"],
+                r["dropped_share"],
+                r["ms_per_update_mean"],
+                r["speedup_measured"],
+                r["speedup_formula"],
+            ]
+            for r in rows
+        ],
+    )
+
+
+# ----------------------------------------------------------------------------------- CLI
+def _percents(text: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from exc
+    if not vals or any(not 0 <= v < 100 for v in vals):
+        raise argparse.ArgumentTypeError(f"percentages must be in 0..99, got {text!r}")
+    return vals
+
+
+def _etas(text: str) -> tuple[int | None, ...]:
+    out: list[int | None] = []
+    for v in (s.strip() for s in text.split(",")):
+        if not v:
+            continue
+        if v.lower() in ("off", "none", "0"):
+            out.append(None)
+            continue
+        try:
+            eta = int(v)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"eta must be 'off' or an integer >= 2, got {v!r}") from exc
+        if eta < 2:
+            raise argparse.ArgumentTypeError(f"eta must be 'off' or an integer >= 2, got {v!r}")
+        out.append(eta)
+    if not out:
+        raise argparse.ArgumentTypeError("no eta given")
+    return tuple(out)
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from exc
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="experiment", required=True, metavar="{distractors,dropping}")
+    specs: list[tuple[str, str, Callable[[argparse.ArgumentParser], object]]] = [
+        (
+            "distractors",
+            "buffer slots replaced by background patches: SR at 0.25/0.50/0.75/0.90",
+            lambda p: p.add_argument(
+                "--percents", type=_percents, default=DISTRACTOR_PERCENTS, help="distractor percentages (default 0,25,50,75)"
+            ),
+        ),
+        (
+            "dropping",
+            "every eta-th frame dropped: AO, SR50, measured speed-up vs eta/(eta-1)",
+            lambda p: p.add_argument("--etas", type=_etas, default=ETAS, help="eta values (default off,10,5,3,2)"),
+        ),
+    ]
+    for name, help_text, extra in specs:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--dataset", type=Path, required=True, help="GOT-10k, OTB or UAV123 folder")
+        p.add_argument(
+            "--sequences", help="comma-separated sequence names (default: the validation videos present, else all)"
+        )
+        p.add_argument("--report", type=Path, required=True, help="write the JSON report here")
+        p.add_argument(
+            "--tracker", default="bobby2", choices=("bobby2", "bobby2-int8", "bobby2-paper"), help="shipped model"
+        )
+        p.add_argument("--model", type=Path, help="model stem to use instead of --tracker (<stem>.track.onnx ...)")
+        p.add_argument("--threads", type=_positive, default=1, help="onnxruntime threads (default 1)")
+        p.add_argument("--xi", type=int, default=10, help="buffer refresh interval (default 10)")
+        p.add_argument("--max-frames", type=_positive, help="use only the first N frames of each sequence")
+        p.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
+        p.add_argument("--no-progress", action="store_true", help="no progress bars")
+        extra(p)
+
+
+def _default_sequences(root: Path) -> list[str] | None:
+    from tracker.datasets import got10k_names
+    from tracker.training.split import VALIDATION_VIDEOS
+
+    try:
+        names = got10k_names(root)
+    except (DatasetError, OSError):
+        return None
+    val = [n for n in names if n in VALIDATION_VIDEOS]
+    return val or None
+
+
+def run(args: argparse.Namespace) -> int:
+    from tracker.bobby2 import model_stem
+
+    try:
+        stem = args.model if args.model else model_stem(args.tracker)
+        names = [s.strip() for s in args.sequences.split(",") if s.strip()] if args.sequences else _default_sequences(args.dataset)
+        sequences = open_dataset(args.dataset, names)
+        setup = ExperimentSetup(
+            model=stem,
+            name=args.tracker if not args.model else Path(args.model).name,
+            threads=args.threads,
+            xi=args.xi,
+            max_frames=args.max_frames,
+            progress=not args.no_progress,
+        )
+        setup.tracker()  # fail early on a missing or broken model
+        if args.experiment == "distractors":
+            rows = run_distractors(setup, sequences, args.percents)
+            table = distractor_table(rows)
+        else:
+            rows = run_dropping(setup, sequences, args.etas)
+            table = dropping_table(rows)
+    except (DatasetError, TrackerUnavailable, TrackerError, ExperimentError) as exc:
+        print(f"experiment {args.experiment}: {exc}", file=sys.stderr)
+        return 2
+    report = {
+        "experiment": args.experiment,
+        "model": str(stem),
+        "dataset": str(Path(args.dataset).resolve()),
+        "sequences": [s.name for s in sequences],
+        "config": {"threads": args.threads, "xi": args.xi, "max_frames": args.max_frames},
+        "rows": rows,
+    }
+    args.report.parent.mkdir(parents=True, exist_ok=True)
+    args.report.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(table + "\n", encoding="utf-8")
+    print(f"{args.experiment} on {', '.join(s.name for s in sequences)} (model {Path(stem).name}):")
+    print(table)
+    return 0
