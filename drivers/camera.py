@@ -334,7 +334,7 @@ class V4L2Camera:
                 cap = self._open_capture()
                 self._check_mode(cap)
             except CameraError as e:
-                logger.warning("camera reconnect attempt %d failed: %s; next in %.1f s", attempt, e, delay)
+                logger.warning("camera reconnect attempt %d failed: %s; next in %.2f s", attempt, e, delay)
                 if self._stop.wait(delay):
                     return
                 delay = min(delay * 2, self.config.reconnect_max_s)
