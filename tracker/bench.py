@@ -287,7 +287,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tracker.evaluation import _environment
+    from tracker.evaluation import environment
     from tracker.registry import build_tracker, parse_names
 
     names = parse_names(args.trackers)
@@ -317,7 +317,7 @@ def run(args: argparse.Namespace) -> int:
             "threads": args.threads,
             "dataset": str(args.dataset),
         },
-        "environment": _environment(),
+        "environment": environment(),
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")

@@ -12,6 +12,7 @@ Other code (BOBBY2 experiments, the simulation harness) calls `evaluate()` direc
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import math
@@ -209,7 +210,7 @@ def evaluate_many(
         try:
             build(tracker_name)  # build once up front so an unavailable tracker is skipped, not crashed on
             results[tracker_name] = evaluate(
-                lambda n=tracker_name: build(n),  # type: ignore[misc]
+                functools.partial(build, tracker_name),
                 sequences,
                 name=tracker_name,
                 max_frames=max_frames,
@@ -249,7 +250,8 @@ def format_table(results: dict[str, Any], skipped: dict[str, str]) -> str:
     return "\n".join(lines)
 
 
-def _environment() -> dict[str, str]:
+def environment() -> dict[str, str]:
+    """Versions that decide the numbers (recorded in every report)."""
     import cv2
 
     env = {"python": platform.python_version(), "machine": platform.machine(), "opencv": cv2.__version__}
@@ -333,7 +335,7 @@ def run(args: argparse.Namespace) -> int:
             "protocol": "GOT-10k: init on first visible frame, init frame and absent frames excluded, "
             "frames pooled, boxes clipped to the image, only update() timed",
         },
-        "environment": _environment(),
+        "environment": environment(),
     }
     args.report.parent.mkdir(parents=True, exist_ok=True)
     args.report.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
