@@ -51,6 +51,7 @@ class ZenohConfig:
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
+    gossip_scouting: bool = False  # peers learn of each other through a router; off for a lone loopback peer
     config_file: str = ""  # optional zenoh JSON5 file (TLS, access control); "" = none
 
 
@@ -159,6 +160,7 @@ class TelemetryConfig:
     preview_hz: float = field(default=2.0, metadata=_rng(0, 30))  # 0 = no preview
     preview_width: int = field(default=320, metadata=_rng(32, 1920))
     preview_quality: int = field(default=60, metadata=_rng(1, 100))
+    command_token: str = ""  # when set, every zenoh command must carry {"token": <this>}
 
 
 SECTIONS: dict[str, type] = {

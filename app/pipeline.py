@@ -174,6 +174,12 @@ class FollowPipeline:
             return self._frame_size
 
     @property
+    def latest_frame(self) -> Frame | None:
+        """The newest frame seen (for the preview); frames are immutable, share freely."""
+        with self._lock:
+            return self._frame
+
+    @property
     def last_record(self) -> CycleRecord | None:
         with self._lock:
             return self._last_record

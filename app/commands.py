@@ -1,0 +1,175 @@
+"""Ground-station commands, parsed and validated once for both paths (zenoh queries and the gcs CLI).
+
+Wire format on `tu3/<vehicle>/cmd` (a zenoh query whose payload is JSON):
+
+    {"cmd": "follow", "bbox": [x, y, w, h], "token": "..."}     pixels of the vehicle's camera frame
+    {"cmd": "follow", "point": [x, y]}                           pixels; the box size is safety.point_box_size
+    {"cmd": "stop"}
+    {"cmd": "set", "key": "controller.yaw_kp", "value": 1.2}     smoother/controller/safety/telemetry keys
+    {"cmd": "status"}                                           no change, just the reply
+
+Reply: {"accepted": bool, "reason": str, "state": "IDLE" | "ENGAGED" | ...}. When the vehicle's config
+sets `telemetry.command_token`, every command must carry the same "token" (compared in constant time);
+this is a shared secret against mistakes on a shared network, not a substitute for zenoh TLS and
+access control (see app/config.py, ZenohConfig).
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from app.errors import CommandError
+from drivers.vehicle import TrackCommand, TrackCommandKind
+
+KNOWN = ("follow", "stop", "set", "status")
+
+
+@dataclass(frozen=True, slots=True)
+class FollowCommand:
+    bbox: tuple[float, float, float, float] | None = None  # x, y, w, h pixels
+    point: tuple[float, float] | None = None  # x, y pixels
+
+
+@dataclass(frozen=True, slots=True)
+class StopCommand:
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class SetCommand:
+    key: str
+    value: Any
+
+
+@dataclass(frozen=True, slots=True)
+class StatusCommand:
+    pass
+
+
+Command = FollowCommand | StopCommand | SetCommand | StatusCommand
+
+
+class CommandTarget(Protocol):
+    """What commands act on: `app.pipeline.FollowPipeline`."""
+
+    @property
+    def frame_size(self) -> tuple[int, int] | None: ...
+
+    def engage(self, cmd: TrackCommand) -> tuple[bool, str]: ...
+
+    def disengage(self, reason: str) -> tuple[bool, str]: ...
+
+    def set_value(self, key: str, value: Any) -> tuple[bool, str]: ...
+
+    def note_gcs(self) -> None: ...
+
+
+def _numbers(name: str, value: Any, n: int) -> tuple[float, ...]:
+    if not isinstance(value, list | tuple) or len(value) != n:
+        raise CommandError(f"{name} must be a list of {n} numbers, got {value!r}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise CommandError(f"{name} must be a list of {n} finite numbers, got {value!r}")
+        out.append(float(v))
+    return tuple(out)
+
+
+def parse_command(data: dict[str, Any]) -> Command:
+    """Validate a decoded command object; CommandError says what is wrong."""
+    if not isinstance(data, dict):
+        raise CommandError(f"a command must be a JSON object, got {type(data).__name__}")
+    name = data.get("cmd")
+    if name not in KNOWN:
+        raise CommandError(f"unknown command {name!r} (known: {', '.join(KNOWN)})")
+    allowed = {"cmd", "token"} | {"follow": {"bbox", "point"}, "set": {"key", "value"}}.get(name, set())
+    extra = sorted(set(data) - allowed)
+    if extra:
+        raise CommandError(f"{name}: unexpected field {extra[0]!r} (allowed: {', '.join(sorted(allowed))})")
+    if name == "follow":
+        has_box, has_point = "bbox" in data, "point" in data
+        if has_box == has_point:
+            raise CommandError("follow needs exactly one of bbox [x, y, w, h] or point [x, y] (pixels)")
+        if has_box:
+            x, y, w, h = _numbers("bbox", data["bbox"], 4)
+            if w <= 0 or h <= 0:
+                raise CommandError(f"bbox needs positive width and height, got {data['bbox']!r}")
+            return FollowCommand(bbox=(x, y, w, h))
+        px, py = _numbers("point", data["point"], 2)
+        return FollowCommand(point=(px, py))
+    if name == "set":
+        key = data.get("key")
+        if not isinstance(key, str) or "." not in key:
+            raise CommandError(f"set needs a key like 'controller.yaw_kp', got {key!r}")
+        if "value" not in data:
+            raise CommandError(f"set {key}: no value")
+        return SetCommand(key, data["value"])
+    if name == "stop":
+        return StopCommand()
+    return StatusCommand()
+
+
+def decode_command(payload: bytes, token: str = "") -> Command:
+    """Bytes of a zenoh query -> a validated Command (checks the token when one is configured)."""
+    try:
+        data = json.loads(payload.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CommandError(f"command is not valid JSON: {exc}") from exc
+    if token:
+        given = data.get("token") if isinstance(data, dict) else None
+        if not isinstance(given, str) or not hmac.compare_digest(given.encode(), token.encode()):
+            raise CommandError("command refused: missing or wrong token")
+    return parse_command(data)
+
+
+def to_track_command(cmd: FollowCommand, frame_size: tuple[int, int], source: str = "zenoh") -> TrackCommand:
+    """Pixel follow command -> normalised TrackCommand for this frame size; CommandError if off-frame."""
+    w, h = frame_size
+    if cmd.bbox is not None:
+        x, y, bw, bh = cmd.bbox
+        x1, y1, x2, y2 = max(0.0, x), max(0.0, y), min(float(w), x + bw), min(float(h), y + bh)
+        if x2 - x1 < 2 or y2 - y1 < 2:
+            raise CommandError(f"bbox {list(cmd.bbox)} lies outside the {w}x{h} camera frame")
+        return TrackCommand(TrackCommandKind.RECTANGLE, x1 / w, y1 / h, x2 / w, y2 / h, source=source)
+    assert cmd.point is not None
+    px, py = cmd.point
+    if not (0 <= px < w and 0 <= py < h):
+        raise CommandError(f"point {list(cmd.point)} lies outside the {w}x{h} camera frame")
+    return TrackCommand(TrackCommandKind.POINT, px / w, py / h, source=source)
+
+
+def execute(cmd: Command, target: CommandTarget, source: str = "zenoh") -> tuple[bool, str]:
+    """Run a validated command against the pipeline; (accepted, reason)."""
+    target.note_gcs()
+    if isinstance(cmd, FollowCommand):
+        size = target.frame_size
+        if size is None:
+            return False, "cannot follow: no camera frame yet"
+        try:
+            track = to_track_command(cmd, size, source)
+        except CommandError as exc:
+            return False, str(exc)
+        return target.engage(track)
+    if isinstance(cmd, StopCommand):
+        return target.disengage(f"stop from {source}")
+    if isinstance(cmd, SetCommand):
+        return target.set_value(cmd.key, cmd.value)
+    return True, "status"
+
+
+def parse_pair_arg(text: str, n: int, name: str) -> tuple[float, ...]:
+    """'x,y,w,h' (n=4) or 'x,y' (n=2) from the command line -> floats; CommandError names the flag."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != n:
+        raise CommandError(f"--{name} needs {n} comma-separated numbers, got {text!r}")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError as exc:
+        raise CommandError(f"--{name} needs numbers, got {text!r}") from exc
+    if not all(math.isfinite(v) for v in values):
+        raise CommandError(f"--{name} needs finite numbers, got {text!r}")
+    return values
