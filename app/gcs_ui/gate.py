@@ -1,0 +1,160 @@
+"""Checks every command a page sends before anything reaches the vehicle.
+
+A follow goes out only when all of these hold, else the page gets the reason and nothing is sent:
+1. the page was unlocked with the operator token (a second laptop watching cannot take over);
+2. it was drawn on a picture of the vehicle's current epoch (not from before a reconnection or a
+   restart of this server);
+3. the vehicle is alive (heard within the timeout) and has told us its frame size;
+4. the box (or point) is finite, inside that frame and at least `min_box_px` on each side.
+
+A stop needs only an unlocked page: stopping is always safe, so it is sent even from a stale page
+or to a vehicle that seems gone (the reply, or its absence, is shown).
+"""
+
+from __future__ import annotations
+
+import hmac
+import math
+import secrets
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+from app.gcs_ui.errors import CommandRejected
+from app.gcs_ui.vehicle import VehicleSnapshot
+
+#: Sub-pixel slack for boxes drawn exactly on the frame's edge (canvas rounding).
+EDGE_SLACK_PX = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class PageCommand:
+    """A command as a page sent it. Coordinates are pixels of the vehicle's camera frame."""
+
+    cmd: str  # "follow" or "stop"
+    bbox: tuple[float, float, float, float] | None = None
+    point: tuple[float, float] | None = None
+    epoch: str | None = None
+    frame_size: tuple[int, int] | None = None  # the frame size the page drew on
+
+
+def _numbers(value: Any, n: int, name: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != n:
+        raise CommandRejected(f"{name} must be a list of {n} numbers, got {value!r}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise CommandRejected(f"{name} must be {n} finite numbers, got {value!r}")
+        out.append(float(v))
+    return tuple(out)
+
+
+def parse_page_command(body: Any) -> PageCommand:
+    """The JSON body of POST /api/cmd as a PageCommand; CommandRejected names the bad key."""
+    if not isinstance(body, dict):
+        raise CommandRejected("the command must be a JSON object")
+    unknown = set(body) - {"cmd", "bbox", "point", "epoch", "frame_size", "session"}
+    if unknown:
+        raise CommandRejected(f"unknown key(s) in command: {', '.join(sorted(unknown))}")
+    cmd = body.get("cmd")
+    if cmd not in ("follow", "stop"):
+        raise CommandRejected(f"cmd must be 'follow' or 'stop', got {cmd!r}")
+    epoch = body.get("epoch")
+    if epoch is not None and not isinstance(epoch, str):
+        raise CommandRejected("epoch must be a string")
+    frame_size = None
+    if body.get("frame_size") is not None:
+        w, h = _numbers(body["frame_size"], 2, "frame_size")
+        frame_size = (int(w), int(h))
+    if cmd == "stop":
+        return PageCommand("stop", epoch=epoch)
+    has_box, has_point = body.get("bbox") is not None, body.get("point") is not None
+    if has_box == has_point:
+        raise CommandRejected("a follow needs exactly one of bbox [x, y, w, h] or point [x, y]")
+    if has_box:
+        x, y, w, h = _numbers(body["bbox"], 4, "bbox")
+        return PageCommand("follow", bbox=(x, y, w, h), epoch=epoch, frame_size=frame_size)
+    px, py = _numbers(body["point"], 2, "point")
+    return PageCommand("follow", point=(px, py), epoch=epoch, frame_size=frame_size)
+
+
+def check_follow(cmd: PageCommand, snap: VehicleSnapshot, *, min_box_px: float = 4.0) -> None:
+    """Raise CommandRejected with the reason when this follow must not be sent to the vehicle."""
+    if not snap.alive:
+        heard = "never heard" if snap.heard_age is None else f"not heard for {snap.heard_age:.1f} s"
+        raise CommandRejected(f"vehicle {snap.vehicle} is {heard}")
+    if cmd.epoch != snap.epoch:
+        raise CommandRejected(
+            "this page drew on a picture from before the vehicle reconnected (or this server restarted): "
+            "draw the box again on the live picture"
+        )
+    if snap.frame_size is None:
+        raise CommandRejected(f"vehicle {snap.vehicle} has not reported its frame size yet")
+    fw, fh = snap.frame_size
+    if cmd.frame_size is not None and cmd.frame_size != snap.frame_size:
+        raise CommandRejected(
+            f"the page drew on a {cmd.frame_size[0]}x{cmd.frame_size[1]} frame but the camera now sends "
+            f"{fw}x{fh}: draw again"
+        )
+    if cmd.bbox is not None:
+        x, y, w, h = cmd.bbox
+        if w < min_box_px or h < min_box_px:
+            raise CommandRejected(
+                f"box is {w:.0f}x{h:.0f} px: draw a box at least {min_box_px:.0f} px on each side"
+            )
+        if x < -EDGE_SLACK_PX or y < -EDGE_SLACK_PX or x + w > fw + EDGE_SLACK_PX or y + h > fh + EDGE_SLACK_PX:
+            raise CommandRejected(
+                f"box [{x:.0f}, {y:.0f}, {w:.0f}, {h:.0f}] reaches outside the {fw}x{fh} frame"
+            )
+    elif cmd.point is not None:
+        px, py = cmd.point
+        if not (0 <= px < fw and 0 <= py < fh):
+            raise CommandRejected(f"point [{px:.0f}, {py:.0f}] is outside the {fw}x{fh} frame")
+    else:
+        raise CommandRejected("a follow needs a bbox or a point")
+
+
+def vehicle_request(cmd: PageCommand, token: str) -> dict[str, Any]:
+    """The JSON request for the vehicle's `cmd` queryable (the contract of app/telemetry.py)."""
+    if cmd.cmd == "stop":
+        return {"cmd": "stop", "token": token}
+    req: dict[str, Any] = {"cmd": "follow", "token": token}
+    if cmd.bbox is not None:
+        x, y, w, h = cmd.bbox
+        fw, fh = cmd.frame_size if cmd.frame_size else (math.inf, math.inf)
+        # Clip the edge slack away so the vehicle never sees a box outside its frame.
+        x0, y0 = max(0.0, x), max(0.0, y)
+        req["bbox"] = [round(x0, 1), round(y0, 1), round(min(x + w, fw) - x0, 1), round(min(y + h, fh) - y0, 1)]
+    elif cmd.point is not None:
+        req["point"] = [round(cmd.point[0], 1), round(cmd.point[1], 1)]
+    return req
+
+
+class Unlocks:
+    """Pages unlocked with the operator token. Each page gets its own random session id, held only in
+    that page's memory (not a cookie), so another tab, another laptop, or a cross-site form post has none.
+    """
+
+    def __init__(self, token: str, *, max_sessions: int = 32) -> None:
+        if len(token) < 4:
+            raise CommandRejected("the operator token must be at least 4 characters")
+        self._token = token.encode()
+        self._sessions: list[str] = []
+        self._max = max_sessions
+        self._lock = threading.Lock()
+
+    def unlock(self, token: Any) -> str:
+        """A new session id when `token` is right; CommandRejected otherwise."""
+        if not isinstance(token, str) or not hmac.compare_digest(token.encode(), self._token):
+            raise CommandRejected("wrong token: this page stays view-only")
+        session = secrets.token_urlsafe(16)
+        with self._lock:
+            self._sessions.append(session)
+            del self._sessions[: -self._max]  # the oldest unlocks lapse first
+        return session
+
+    def check(self, session: Any) -> None:
+        with self._lock:
+            ok = isinstance(session, str) and any(hmac.compare_digest(session, s) for s in self._sessions)
+        if not ok:
+            raise CommandRejected("this page is view-only: unlock it with the operator token first")
