@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 import onnxruntime as ort
 
@@ -150,6 +151,12 @@ class Bobby2Tracker:
         self._xcrop = np.empty((X, X, 3), np.uint8)
         self._zin = np.empty((1, 3, Z, Z), np.float32)
         self._xin = np.empty((1, 3, X, X), np.float32)
+        # HWC -> CHW goes through uint8 planes (cv2.split) then one contiguous cast: ~2.5x faster
+        # than casting a transposed view (measured 0.19 vs 0.53 ms for a 255 crop).
+        self._zchw = np.empty((3, Z, Z), np.uint8)
+        self._xchw = np.empty((3, X, X), np.uint8)
+        self._zplanes = [self._zchw[c] for c in range(3)]
+        self._xplanes = [self._xchw[c] for c in range(3)]
         self.last_timings: dict[str, float] = {}
         self._initialised = False
         self._reset_state((0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 0.0))
@@ -201,7 +208,8 @@ class Bobby2Tracker:
         x, y, w, h = box
         side = context_side(w, h, self.context)
         crop_square(frame, (x + w / 2.0, y + h / 2.0), side, self.spec.exemplar_size, self._pad, out=self._zcrop)
-        np.copyto(self._zin[0], self._zcrop.transpose(2, 0, 1), casting="unsafe")
+        cv2.split(self._zcrop, self._zplanes)
+        np.copyto(self._zin[0], self._zchw, casting="unsafe")
         (zf,) = self._exemplar.run(["zf"], {"z": self._zin})
         return np.asarray(zf, dtype=np.float32)
 
@@ -271,7 +279,8 @@ class Bobby2Tracker:
         self.search_center, self.search_side = center, side
         _, scale = crop_square(frame, center, side, X, self._pad, out=self._xcrop)
         t1 = self._timer()
-        np.copyto(self._xin[0], self._xcrop.transpose(2, 0, 1), casting="unsafe")
+        cv2.split(self._xcrop, self._xplanes)
+        np.copyto(self._xin[0], self._xchw, casting="unsafe")
         t2 = self._timer()
         outs = self._track.run(self._out_names, {"x": self._xin, "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask})
         t3 = self._timer()
