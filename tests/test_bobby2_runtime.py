@@ -378,3 +378,19 @@ def test_shipped_model_tracks_a_real_clip(variant):
     assert set(tracker.last_timings) >= {"crop", "preprocess", "inference", "postprocess", "buffer"}
     # A car on an open road for 40 frames: a working tracker keeps overlapping it.
     assert float(np.mean(ious)) > 0.4, ious
+
+
+def test_relock_needs_the_stricter_threshold(toy_dir):
+    t = make(toy_dir, relock_threshold=0.8)
+    c = (320.0, 240.0)
+    t.init(scene(c), box_of(c))
+    t.update(scene(c))
+    t.update(scene(None))
+    assert t.lost_frames == 1
+    for _ in range(8):  # a dim look-alike (objectness ~0.7) passes presence (0.5) but not re-lock (0.8)
+        r = t.update(scene(c, value=180))
+        assert not r.present
+    r = t.update(scene(c))
+    assert r.present and t.lost_frames == 0
+    r = t.update(scene(c, value=180))  # once locked, the normal presence threshold applies again
+    assert r.present

@@ -51,6 +51,9 @@ class Bobby2Params:
     # --- presence / objectness ---
     presence_threshold: float = 0.5
     """score (objectness probability) >= this -> present."""
+    relock_threshold: float | None = None
+    """A lost target is re-locked only at objectness >= this (None = presence_threshold): a whole-frame
+    search sees more look-alikes than a normal window, so a stricter bar here avoids locking onto one."""
 
     # --- search geometry and map-head post-processing (SiamRPN++ / NanoTrack) ---
     context_amount: float | None = None
@@ -86,9 +89,16 @@ class Bobby2Params:
             raise bad("drop_budget_ms", "must be a finite number >= 0 or None")
         if self.max_consecutive_drops < 1:
             raise bad("max_consecutive_drops", "must be >= 1")
-        for name in ("refresh_obj_threshold", "refresh_peak_threshold", "presence_threshold", "window_influence", "size_lr"):
+        for name in (
+            "refresh_obj_threshold",
+            "refresh_peak_threshold",
+            "presence_threshold",
+            "relock_threshold",
+            "window_influence",
+            "size_lr",
+        ):
             v = getattr(self, name)
-            if not (0.0 <= v <= 1.0):
+            if v is not None and not (0.0 <= v <= 1.0):
                 raise bad(name, "must be in [0, 1]")
         if self.context_amount is not None and not (0.0 <= self.context_amount <= 5.0):
             raise bad("context_amount", "must be in [0, 5] or None")

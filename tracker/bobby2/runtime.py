@@ -296,7 +296,10 @@ class Bobby2Tracker:
             prop = decoder.decode(outs[1], outs[2], self._size[0] * scale, self._size[1] * scale)
         else:
             prop = decode_box(outs[1])
-        present = obj >= p.presence_threshold
+        threshold = p.presence_threshold
+        if relocking and p.relock_threshold is not None:
+            threshold = max(threshold, p.relock_threshold)
+        present = obj >= threshold
         if present:
             self._accept(prop, center, scale, W, H, relocking)
         else:
