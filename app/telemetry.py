@@ -83,13 +83,15 @@ class Telemetry:
     `sink` is the pipeline's record consumer (add it with `pipeline.add_sink(telemetry.sink)`).
     """
 
-    def __init__(self, config: AppConfig, target: CommandTarget, frame_provider: Callable[[], Frame | None],
+    def __init__(self, config: AppConfig, target: CommandTarget,
+                 frame_provider: Callable[[], Frame | None] | None = None,
                  stats_provider: Callable[[], Any] | None = None) -> None:
+        """`target` is the pipeline; frames and stats default to its `latest_frame` and `stats`."""
         self.config = config
         self._tcfg: TelemetryConfig = config.telemetry
         self._target = target
-        self._frame_provider = frame_provider
-        self._stats_provider = stats_provider
+        self._frame_provider = frame_provider or (lambda: getattr(target, "latest_frame", None))
+        self._stats_provider = stats_provider or (lambda: getattr(target, "stats", None))
         self._keys = keys(config.machine.vehicle_id)
         self._session: Any = None
         self._pubs: dict[str, Any] = {}

@@ -24,6 +24,7 @@ from app.config import AppConfig, SafetyConfig
 from app.pipeline import FollowPipeline
 from app.records import CycleRecord, SafetyState
 from app.safety import clamp_setpoint
+from drivers.camera_protocol import CameraInfo
 from drivers.clock import ManualClock
 from drivers.frames import Frame, SourceStats
 from drivers.mavlink_link import LinkConfig, MavLink
@@ -46,6 +47,7 @@ class Copter:
                                                     source_component=1, dialect="ardupilotmega")
         self.conn.mav = mav.MAVLink(self.conn, srcSystem=1, srcComponent=1)
         self.received: list[Any] = []
+        self.gcs: Any = None  # a second endpoint for a ground station: we route like ArduPilot does
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name="copter", daemon=True)
@@ -54,13 +56,32 @@ class Copter:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
+        if self.gcs is not None:
+            self._gcs_thread.join(2.0)
+            self.gcs.close()
         self.conn.close()
+
+    def route_gcs(self) -> int:
+        """Open a ground-station port; COMMAND_LONGs from it go to the app, the app's answers come back."""
+        self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1,
+                                              dialect="ardupilotmega")
+        self._gcs_thread = threading.Thread(target=self._read_gcs, name="copter-gcs", daemon=True)
+        self._gcs_thread.start()
+        return int(self.gcs.port.getsockname()[1])
+
+    def _read_gcs(self) -> None:
+        while not self._stop.is_set():
+            msg = self.gcs.recv_match(blocking=True, timeout=0.05)
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                self.conn.write(msg.get_msgbuf())
 
     def _read(self) -> None:
         while not self._stop.is_set():
             msg = self.conn.recv_match(blocking=True, timeout=0.05)
             if msg is None or msg.get_type() == "BAD_DATA":
                 continue
+            if self.gcs is not None and msg.get_type() in ("COMMAND_ACK", "CAMERA_INFORMATION", "STATUSTEXT"):
+                self.gcs.write(msg.get_msgbuf())
             with self._cond:
                 self.received.append(msg)
                 self._cond.notify_all()
@@ -195,7 +216,8 @@ class Rig:
 
 def make_rig(config: AppConfig | None = None) -> Iterator[Rig]:
     clock = ManualClock(1000.0)
-    link = MavLink(LinkConfig(url="udpin:127.0.0.1:0", stream_rates={}), clock)
+    link = MavLink(LinkConfig(url="udpin:127.0.0.1:0", stream_rates={},
+                              camera_info=CameraInfo(resolution_h=W, resolution_v=H)), clock)
     link.start()
     addr = link.local_address
     assert addr is not None
