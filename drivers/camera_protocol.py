@@ -13,6 +13,14 @@ to send back, and keeps the tracking status. It owns no connection and starts no
 `drivers.mavlink_link.MavLink` feeds it and sends what it returns (ACK first, then replies).
 Bad input (NaN, corners outside 0..1, x2 <= x1, unknown command) is answered with a failure result
 and a log line and changes nothing.
+
+Why not mavsdk's CameraServer (measured with mavsdk 4.1 against a pymavlink ground station): it
+answers REQUEST_MESSAGE with flags 1536 and streams the status, but it passes NaN, x2 < x1 and
+corners outside 0..1 to the callback unchecked, sends no ACK at all for an unknown command, reports
+an idle status as zeros instead of NaN, has no MAVLink 2 signing in its C API, and it needs its own
+connection (or a raw:// byte bridge with a second MAVLink stack and sequence counter on the same
+wire). The setpoints and state need pymavlink anyway, so one pymavlink link owns the connection and
+this small module implements the five commands.
 """
 
 from __future__ import annotations

@@ -542,6 +542,35 @@ class MavLink:
         logger.warning("dropped MAVLink message id %d without a valid signature", msg_id)
 
 
+def probe_link(config: LinkConfig, clock: Clock, timeout: float = 3.0) -> dict[str, Any]:
+    """For `tu3-follow doctor`: start a link, wait up to `timeout` s for the autopilot's heartbeat, report.
+
+    Never raises; the dict has "ok", "url" and either the vehicle's identity and mode or "error".
+    """
+    report: dict[str, Any] = {"url": config.url, "ok": False}
+    try:
+        link = MavLink(config, clock)
+        link.start()
+    except LinkError as e:
+        report["error"] = str(e)
+        return report
+    try:
+        deadline = time.monotonic() + timeout
+        while link.state.heartbeats == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        s = link.state
+        if s.heartbeats == 0:
+            report["error"] = (f"no heartbeat from ({config.target_system}, {config.target_component}) within "
+                               f"{timeout:g} s; check the URL/baud and that the autopilot sends MAVLink 2 here")
+        else:
+            report.update(ok=True, mode=s.mode, armed=s.armed, autopilot=s.autopilot, vehicle_type=s.vehicle_type,
+                          system_id=s.system_id, signing=config.signing_key_path is not None)
+        report["stats"] = dataclasses.asdict(link.stats)
+    finally:
+        link.stop()
+    return report
+
+
 _COPTER_TYPES = frozenset({mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_TYPE_OCTOROTOR,
                            mavlink.MAV_TYPE_TRICOPTER, mavlink.MAV_TYPE_COAXIAL, mavlink.MAV_TYPE_HELICOPTER,
                            mavlink.MAV_TYPE_DODECAROTOR, mavlink.MAV_TYPE_DECAROTOR})

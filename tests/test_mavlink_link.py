@@ -7,6 +7,7 @@ so these tests run in parallel with anything else.
 from __future__ import annotations
 
 import math
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -26,6 +27,7 @@ from drivers.mavlink_link import (
     MavLink,
     euler_to_quaternion,
     parse_url,
+    probe_link,
 )
 from drivers.vehicle import AttitudeTarget, GimbalPitchYaw, VelocityYawRate
 
@@ -344,3 +346,73 @@ def test_euler_to_quaternion_matches_pymavlink() -> None:
     for r, p, y in [(0.0, 0.0, 0.0), (0.3, -0.2, 1.0), (-1.0, 0.5, -2.5)]:
         q = euler_to_quaternion(r, p, y)
         assert q == pytest.approx(tuple(quaternion.Quaternion([r, p, y]).q), abs=1e-12)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_tcp_client_link_reads_and_writes() -> None:
+    port = free_port()
+    server: Any = mavutil.mavlink_connection(f"tcpin:127.0.0.1:{port}", source_system=1, source_component=1)
+    server.mav = mavlink.MAVLink(server, srcSystem=1, srcComponent=1)
+    server.WIRE_PROTOCOL_VERSION = "2.0"
+    server.first_byte = False
+    try:
+        with MavLink(LinkConfig(url=f"tcp:127.0.0.1:{port}"), ManualClock()) as lk:
+            hb = None
+            deadline = time.monotonic() + 4.0
+            while hb is None and time.monotonic() < deadline:
+                m = server.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+                if m is not None and m.get_srcComponent() == 191:
+                    hb = m
+            assert hb is not None and hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+            server.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                      mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED, 0)
+            assert wait_until(lambda: lk.state.mode == "GUIDED")
+    finally:
+        server.close()
+
+
+def test_udpout_link_reaches_a_listening_peer() -> None:
+    listener: Any = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=1, source_component=1)
+    listener.mav = mavlink.MAVLink(listener, srcSystem=1, srcComponent=1)
+    listener.WIRE_PROTOCOL_VERSION = "2.0"
+    listener.first_byte = False  # no pymavlink auto-switch (it would set MAVLINK20 for the whole process)
+    port = listener.port.getsockname()[1]
+    try:
+        with MavLink(LinkConfig(url=f"udpout:127.0.0.1:{port}"), ManualClock()):
+            m = None
+            deadline = time.monotonic() + 4.0
+            while m is None and time.monotonic() < deadline:
+                m = listener.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            assert m is not None and m.get_srcSystem() == 1 and m.get_srcComponent() in (100, 191)
+    finally:
+        listener.close()
+
+
+def test_probe_link_reports_vehicle_or_silence() -> None:
+    silent = probe_link(LinkConfig(url="udpin:127.0.0.1:0"), ManualClock(), timeout=0.2)
+    assert silent["ok"] is False and "no heartbeat" in silent["error"]
+    bad = probe_link(LinkConfig(url="/dev/nonexistent-serial"), ManualClock(), timeout=0.2)
+    assert bad["ok"] is False and "nonexistent-serial" in bad["error"]
+    port = free_port()
+    peer = Peer(port, 1, 1)  # sends to the probe's udpin port once it exists
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.is_set():
+            copter_heartbeat(peer, GUIDED, armed=True)
+            stop.wait(0.05)
+
+    t = threading.Thread(target=beat)
+    t.start()
+    try:
+        report = probe_link(LinkConfig(url=f"udpin:127.0.0.1:{port}"), ManualClock(), timeout=3.0)
+    finally:
+        stop.set()
+        t.join()
+        peer.close()
+    assert report["ok"] is True and report["mode"] == "GUIDED" and report["armed"] is True
