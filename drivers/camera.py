@@ -18,6 +18,8 @@ import glob
 import logging
 import math
 import os
+import shutil
+import subprocess
 import threading
 import time
 from collections import deque
@@ -123,6 +125,32 @@ def describe_device(path: str) -> str:
     return ", ".join(parts)
 
 
+def list_device_modes(path: str, timeout: float = 2.0) -> str | None:
+    """The modes a V4L2 device offers, from `v4l2-ctl --list-formats-ext` (package v4l-utils), if installed.
+
+    OpenCV cannot enumerate modes, so this is the one place the drivers ask another tool. None if
+    v4l2-ctl is missing or fails.
+    """
+    tool = shutil.which("v4l2-ctl")
+    if tool is None or not os.path.exists(path):
+        return None
+    try:
+        out = subprocess.run([tool, "-d", path, "--list-formats-ext"], capture_output=True, text=True,
+                             timeout=timeout, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0 or not out.stdout.strip():
+        return None
+    return out.stdout.strip()
+
+
+def _modes_hint(path: str) -> str:
+    modes = list_device_modes(path)
+    if modes is None:
+        return f". List its modes with `v4l2-ctl -d {path} --list-formats-ext` (package v4l-utils)."
+    return f". The device offers:\n{modes}"
+
+
 def probe_camera(device: str, factory: CaptureFactory = open_v4l2, config: CameraConfig | None = None) -> dict[str, Any]:
     """For `tu3-follow doctor`: open the device once, read one frame, report what it gives. Never raises."""
     cfg = config or CameraConfig(device=device)
@@ -142,6 +170,7 @@ def probe_camera(device: str, factory: CaptureFactory = open_v4l2, config: Camer
         report.update(_mode_of(cap))
         ok, img = cap.read()
         report["frame"] = None if not ok or img is None else list(img.shape)
+        report["modes"] = list_device_modes(cfg.path)
         report["ok"] = bool(ok and img is not None)
         if not report["ok"]:
             report["error"] = "opened but no frame came"
@@ -206,7 +235,9 @@ class V4L2Camera:
             if time.monotonic() > deadline:
                 cap.release()
                 raise CameraError(f"camera {self.config.path}: opened ({self._mode_text()}) but gave no frame "
-                                  f"within {self.config.open_timeout_s:g} s")
+                                  f"within {self.config.open_timeout_s:g} s; it may be busy (another process "
+                                  f"streams from it: `fuser {self.config.path}`) or not support this mode"
+                                  f"{_modes_hint(self.config.path)}")
         self._cap = cap
         self._publish(img)
         self._stop.clear()
@@ -285,8 +316,10 @@ class V4L2Camera:
         if problems and c.strict_mode:
             cap.release()
             raise CameraError(f"camera {c.path}: mode {c.width}x{c.height}@{c.fps:g} {c.fourcc} not supported: "
-                              f"device gives {self._mode_text()} ({'; '.join(problems)}). "
-                              f"List modes with `v4l2-ctl -d {c.path} --list-formats-ext`.")
+                              f"device gives {self._mode_text()} ({'; '.join(problems)})"
+                              f"{_modes_hint(c.path)}")
+        if self.mode["fps"] > 0 and abs(self.mode["fps"] - c.fps) > 0.1 * c.fps:
+            problems.append(f"{self.mode['fps']:g} fps instead of {c.fps:g}")
         if problems:
             logger.warning("camera %s: %s", c.path, "; ".join(problems))
 

@@ -196,6 +196,10 @@ class CameraTrackingComponent:
         if mid == mavlink.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS:
             reply = mavlink.MAVLink_camera_capture_status_message(self._time_boot_ms(), 0, 0, 0.0, 0, float("nan"), 0, 0)
             return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, replies=(reply,))
+        if mid == mavlink.MAVLINK_MSG_ID_STORAGE_INFORMATION:  # QGroundControl asks; we record nothing
+            reply = mavlink.MAVLink_storage_information_message(
+                self._time_boot_ms(), 0, 0, mavlink.STORAGE_STATUS_NOT_SUPPORTED, 0.0, 0.0, 0.0, 0.0, 0.0)
+            return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, replies=(reply,))
         return CommandOutcome(mavlink.MAV_RESULT_UNSUPPORTED, f"message {mid} not provided by the camera")
 
     def _set_interval(self, params: Sequence[float]) -> CommandOutcome:

@@ -183,6 +183,7 @@ class MavLink:
         self.on("ATTITUDE", self._on_attitude)
         self.on("COMMAND_ACK", self._on_command_ack)
         self.on("COMMAND_LONG", self._on_command_long)
+        self.on("COMMAND_INT", self._on_command_int)
 
     # ---- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -255,7 +256,9 @@ class MavLink:
     def on(self, msg_type: str, handler: MessageHandler) -> Callable[[], None]:
         """Call `handler(msg)` on the reader thread for every message of `msg_type` (e.g. "ATTITUDE").
 
-        Returns a callable that unsubscribes. Handlers must be quick; hand work to another thread.
+        Messages from every system and component arrive here (check `msg.get_srcSystem()` /
+        `get_srcComponent()` where that matters). Returns a callable that unsubscribes. Handlers must be
+        quick and must not wait for other messages: hand work to another thread.
         """
         key = msg_type.upper()
         with self._handlers_lock:
@@ -532,6 +535,19 @@ class MavLink:
                 self._send_msg(reply, self.config.camera_component_id)
         elif msg.target_component == self.config.component_id:
             logger.warning("command %d to the onboard computer: unsupported", msg.command)
+            self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED, self.config.component_id)
+
+    def _on_command_int(self, msg: Any) -> None:
+        """The same commands sent as COMMAND_INT (allowed by the spec): params 1-4 carry the values."""
+        if msg.target_system != self.config.system_id:
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        if msg.target_component == self.config.camera_component_id:
+            outcome = self.camera.handle_command(int(msg.command), params)
+            self._ack(msg, outcome.result, self.config.camera_component_id)
+            for reply in outcome.replies:
+                self._send_msg(reply, self.config.camera_component_id)
+        elif msg.target_component == self.config.component_id:
             self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED, self.config.component_id)
 
     def _ack(self, msg: Any, result: int, component: int) -> None:

@@ -9,6 +9,7 @@ and skips frames whose successor is already due, counting them as dropped.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -267,12 +268,7 @@ def open_source(spec: str, clock: Clock, *, realtime: bool = False, loop: bool =
     SourceError if `spec` is none of these.
     """
     if spec.startswith("/dev/") or spec.isdigit():
-        base = camera or CameraConfig()
-        cfg = CameraConfig(device=spec, width=base.width, height=base.height, fps=base.fps, fourcc=base.fourcc,
-                           buffer_size=base.buffer_size, reconnect_min_s=base.reconnect_min_s,
-                           reconnect_max_s=base.reconnect_max_s, strict_mode=base.strict_mode,
-                           open_timeout_s=base.open_timeout_s)
-        return V4L2Camera(cfg, clock)
+        return V4L2Camera(dataclasses.replace(camera or CameraConfig(), device=spec), clock)
     p = Path(spec).expanduser()
     if p.is_dir():
         return ImageFolderSource(p, clock, fps=fps, realtime=realtime, loop=loop)

@@ -255,3 +255,25 @@ def test_commands_for_other_components_are_not_answered_by_the_camera(link: MavL
     ack = gcs.ack(RECT)
     assert ack.get_srcComponent() == 191 and ack.result == UNSUPPORTED
     assert got == []
+
+
+def test_track_rectangle_as_command_int_is_handled_the_same(link: MavLink, gcs: Gcs) -> None:
+    got: list[TrackCommand] = []
+    link.set_track_handler(recorder(got))
+    gcs.mav.command_int_send(1, 100, 0, RECT, 0, 0, 0.2, 0.3, 0.6, 0.7, 0, 0, 0.0)
+    assert gcs.ack(RECT).result == ACCEPTED
+    gcs.mav.command_int_send(1, 100, 0, RECT, 0, 0, 0.6, 0.3, 0.2, 0.7, 0, 0, 0.0)  # x2 < x1
+    assert gcs.ack(RECT).result == DENIED
+    assert len(got) == 1 and (got[0].x1, got[0].y2) == pytest.approx((0.2, 0.7))
+
+
+def test_qgc_discovery_requests_get_answers(link: MavLink, gcs: Gcs) -> None:
+    for msg_id, mtype in [(mavlink.MAVLINK_MSG_ID_CAMERA_SETTINGS, "CAMERA_SETTINGS"),
+                          (mavlink.MAVLINK_MSG_ID_STORAGE_INFORMATION, "STORAGE_INFORMATION"),
+                          (mavlink.MAVLINK_MSG_ID_CAMERA_CAPTURE_STATUS, "CAMERA_CAPTURE_STATUS"),
+                          (mavlink.MAVLINK_MSG_ID_CAMERA_TRACKING_IMAGE_STATUS, "CAMERA_TRACKING_IMAGE_STATUS")]:
+        gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id)
+        assert gcs.ack(mavlink.MAV_CMD_REQUEST_MESSAGE).result == ACCEPTED
+        reply = gcs.recv(mtype)
+        assert reply.get_srcComponent() == 100
+    assert link.stats.bad_commands == 0
