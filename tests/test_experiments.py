@@ -117,3 +117,13 @@ def test_bad_options_and_missing_data(setup_dirs, tmp_path, capsys):
     args = parse(["distractors", "--dataset", str(data), "--model", str(tmp_path / "nomodel"), "--report", str(tmp_path / "r.json")])
     assert experiments.run(args) == 2
     assert "nomodel.exemplar.onnx" in capsys.readouterr().err
+
+
+def test_parameter_overrides_are_typed_and_checked():
+    got = experiments.parse_overrides(["presence_threshold=0.3", "beta_max=2", "drop_budget_ms=off"])
+    assert got == {"presence_threshold": 0.3, "beta_max": 2, "drop_budget_ms": None}
+    assert isinstance(got["beta_max"], int)
+    with pytest.raises(experiments.ExperimentError, match="presence_treshold"):
+        experiments.parse_overrides(["presence_treshold=0.3"])
+    with pytest.raises(experiments.ExperimentError, match="not a number"):
+        experiments.parse_overrides(["penalty_k=abc"])

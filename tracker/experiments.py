@@ -157,13 +157,40 @@ class ExperimentSetup:
     xi: int = 10
     max_frames: int | None = None
     progress: bool = True
-    extra: dict[str, Any] = field(default_factory=dict)
+    overrides: dict[str, Any] = field(default_factory=dict)  # other Bobby2Params fields (--set)
 
     def tracker(self, **overrides: Any) -> Any:
         from tracker.bobby2 import Bobby2Params, Bobby2Tracker
 
-        params = dataclasses.replace(Bobby2Params(model=self.model, threads=self.threads, xi=self.xi), **overrides)
-        return Bobby2Tracker(params, name=self.name)
+        base = Bobby2Params(model=self.model, threads=self.threads, xi=self.xi, **self.overrides)
+        return Bobby2Tracker(dataclasses.replace(base, **overrides), name=self.name)
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``key=value`` strings -> Bobby2Params overrides, typed from the field defaults; errors name the key."""
+    from tracker.bobby2 import Bobby2Params
+
+    known = {f.name: f for f in dataclasses.fields(Bobby2Params)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in known or key in ("model", "threads", "xi", "eta"):
+            raise ExperimentError(
+                f"--set {item!r}: expected key=value with key one of "
+                f"{', '.join(k for k in known if k not in ('model', 'threads', 'xi', 'eta'))}"
+            )
+        text = text.strip()
+        try:
+            if text.lower() in ("none", "off"):
+                out[key] = None
+            elif str(known[key].type).startswith("int"):  # annotations are strings here
+                out[key] = int(text)
+            else:
+                out[key] = float(text)
+        except ValueError as exc:
+            raise ExperimentError(f"--set {item!r}: {text!r} is not a number") from exc
+    return out
 
 
 def sr_at(curve: list[float | None], threshold: float) -> float | None:
@@ -358,6 +385,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p.add_argument("--xi", type=int, default=10, help="buffer refresh interval (default 10)")
         p.add_argument("--max-frames", type=_positive, help="use only the first N frames of each sequence")
         p.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
+        p.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="override a Bobby2Params field, e.g. --set presence_threshold=0.4 (repeatable)",
+        )
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
         extra(p)
 
@@ -388,6 +422,7 @@ def run(args: argparse.Namespace) -> int:
             xi=args.xi,
             max_frames=args.max_frames,
             progress=not args.no_progress,
+            overrides=parse_overrides(args.set),
         )
         setup.tracker()  # fail early on a missing or broken model
         if args.experiment == "distractors":
@@ -404,7 +439,7 @@ def run(args: argparse.Namespace) -> int:
         "model": str(stem),
         "dataset": str(Path(args.dataset).resolve()),
         "sequences": [s.name for s in sequences],
-        "config": {"threads": args.threads, "xi": args.xi, "max_frames": args.max_frames},
+        "config": {"threads": args.threads, "xi": args.xi, "max_frames": args.max_frames, "set": setup.overrides},
         "rows": rows,
     }
     args.report.parent.mkdir(parents=True, exist_ok=True)
