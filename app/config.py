@@ -66,7 +66,8 @@ class MachineConfig:
     camera_fps: float = field(default=30.0, metadata=_rng(0, 240, lo_open=True))
     link: str = "udpin:127.0.0.1:14551"  # any pymavlink URL: /dev/serial0,921600  udpin:0.0.0.0:14550 ...
     source_system: int = field(default=1, metadata=_rng(1, 255))  # same system as the autopilot
-    source_component: int = field(default=100, metadata=_rng(1, 255))  # MAV_COMP_ID_CAMERA: QGC tracking UI
+    source_component: int = field(default=100, metadata=_rng(1, 255))  # our camera component (QGC tracking UI)
+    onboard_component: int = field(default=191, metadata=_rng(1, 255))  # MAV_COMP_ID_ONBOARD_COMPUTER: setpoints
     target_system: int = field(default=1, metadata=_rng(1, 255))
     target_component: int = field(default=1, metadata=_rng(0, 255))
     signing_key: str = ""  # path to a MAVLink 2 signing key file; "" = unsigned
@@ -289,6 +290,8 @@ def _cross_check(obj: Any, prefix: str) -> None:
     if isinstance(obj, MachineConfig) and not obj.vehicle_id.replace("-", "").replace("_", "").isalnum():
         raise ConfigError(f"{prefix}.vehicle_id: letters, digits, '-' and '_' only (it is a zenoh key), "
                           f"got {obj.vehicle_id!r}")
+    if isinstance(obj, MachineConfig) and obj.source_component == obj.onboard_component:
+        raise ConfigError(f"{prefix}.source_component: must differ from onboard_component ({obj.onboard_component})")
 
 
 def from_dict(data: dict[str, Any], source: str = "<dict>") -> AppConfig:

@@ -1,5 +1,7 @@
 """Ground-station commands: `tu3-follow gcs follow | stop | set | watch`.
 
+`gcs ui` (app/gcs_ui/) serves a browser view over the same zenoh keys.
+
 Two transports reach the same pipeline:
 - zenoh (default): a query on `tu3/<vehicle>/cmd` with a JSON command, answered with
   {"accepted", "reason", "state"}; `--connect` names the vehicle's (or the router's) endpoint.
@@ -56,9 +58,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     w = sub.add_parser("watch", parents=[common], help="live status lines (zenoh), Ctrl-C to end")
     w.add_argument("--count", type=int, default=0, help="stop after N status messages (0 = never)")
     w.add_argument("--track", action="store_true", help="also print every track message")
+    # --- `gcs ui`: the browser live view; lives in app/gcs_ui (brief H) ---
+    from app.gcs_ui.cli import add_ui_arguments
+
+    add_ui_arguments(sub.add_parser("ui", help="live view in a browser: watch, draw a box to follow, Stop"))
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.gcs_command == "ui":  # the browser live view (app/gcs_ui, brief H)
+        from app.gcs_ui.cli import run_ui
+
+        return run_ui(args)
     try:
         if args.transport == "mavlink":
             if args.gcs_command in ("set", "watch"):

@@ -406,7 +406,7 @@ class FollowPipeline:
         self._thread = threading.Thread(target=self._run, args=(idle_wait,), name="follow-pipeline", daemon=True)
         self._thread.start()
 
-    def stop(self, timeout: float = 5.0) -> None:
+    def stop(self, timeout: float = 5.0, reason: str = "pipeline stopped") -> None:
         """Stop the thread (joined), then stop commanding: a zero setpoint if we were following."""
         self._stop.set()
         if self._thread is not None:
@@ -415,7 +415,7 @@ class FollowPipeline:
                 log.error("pipeline thread did not stop within %.1f s", timeout)
             self._thread = None
         with self._step_lock:
-            self.supervisor.disengage("pipeline stopped")
+            self.supervisor.disengage(reason)
             self._tracking = False
 
     @property

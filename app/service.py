@@ -1,0 +1,243 @@
+"""`tu3-follow run`: the follow service on the vehicle (camera -> tracker -> smoother -> controller -> link).
+
+`FollowService` owns every thread: the frame source (its grabber), the MAVLink link (reader, ticker),
+the pipeline thread and zenoh telemetry; `start()` brings them up in that order and `stop()` takes
+them down in reverse, each joined. systemd notify protocol (app/notify.py):
+- READY=1 once the camera gave a frame, the tracker is built and the link is up;
+- WATCHDOG=1 only while the pipeline is processing frames (a stalled camera or pipeline is killed
+  and restarted by `WatchdogSec=`);
+- STATUS= the follow state and its reason, on every change;
+- SIGTERM / SIGINT: stop commanding (an explicit zero setpoint if we were following), STOPPING=1,
+  join the threads, exit 0.
+
+For bench tests `--camera` may be a video file or a GOT-10k-layout image folder (played at the
+config's frame rate in real time) and `--link` any pymavlink URL (SITL: udpin:0.0.0.0:14550).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from dataclasses import replace
+from typing import Any
+
+from app.config import AppConfig, load_config
+from app.errors import AppError, ConfigError, ServiceError
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default=None, help="TOML config (default: the packaged defaults)")
+    parser.add_argument("--camera", default=None, metavar="SPEC",
+                        help="override machine.camera: /dev/videoN, a video file or a GOT-10k image folder")
+    parser.add_argument("--link", default=None, metavar="URL", help="override machine.link (any pymavlink URL)")
+    parser.add_argument("--tracker", default=None, help="override tracker.name (e.g. null, nano, csrt, bobby2)")
+    parser.add_argument("--loop", action="store_true", help="loop a video file / image folder")
+    parser.add_argument("--no-telemetry", action="store_true", help="no zenoh session")
+
+
+def apply_overrides(config: AppConfig, args: argparse.Namespace) -> AppConfig:
+    machine = config.machine
+    if args.camera:
+        machine = replace(machine, camera=args.camera)
+    if args.link:
+        machine = replace(machine, link=args.link)
+    tracker = replace(config.tracker, name=args.tracker) if args.tracker else config.tracker
+    telemetry = replace(config.telemetry, enabled=False) if args.no_telemetry else config.telemetry
+    return replace(config, machine=machine, tracker=tracker, telemetry=telemetry)
+
+
+def link_config(config: AppConfig) -> Any:
+    """The drivers' LinkConfig for this machine section."""
+    from drivers.camera_protocol import CameraInfo
+    from drivers.errors import LinkError
+    from drivers.mavlink_link import LinkConfig
+
+    m = config.machine
+    try:
+        return LinkConfig(url=m.link, system_id=m.source_system, component_id=m.onboard_component,
+                          camera_component_id=m.source_component, target_system=m.target_system,
+                          target_component=m.target_component, signing_key_path=m.signing_key or None,
+                          camera_info=CameraInfo(resolution_h=m.camera_width, resolution_v=m.camera_height))
+    except LinkError as exc:
+        raise ConfigError(f"machine.link: {exc}") from exc
+
+
+def open_camera(config: AppConfig, clock: Any, loop: bool = False) -> Any:
+    """The frame source for machine.camera, not yet opened."""
+    from drivers.camera import CameraConfig
+    from drivers.errors import DriverError
+    from drivers.frames import FrameSourceError
+    from drivers.sources import open_source
+
+    m = config.machine
+    try:
+        cam = CameraConfig(device=m.camera if m.camera.startswith("/dev/") or m.camera.isdigit() else "/dev/video0",
+                           width=m.camera_width, height=m.camera_height, fps=m.camera_fps)
+        return open_source(m.camera, clock, realtime=True, loop=loop, fps=m.camera_fps, camera=cam)
+    except (FrameSourceError, DriverError) as exc:
+        raise ServiceError(f"camera {m.camera}: {exc}") from exc
+
+
+def build_configured_tracker(config: AppConfig) -> Any:
+    """The tracker named in [tracker], with [tracker].params passed to BOBBY2's parameters."""
+    from tracker.base import TrackerError
+    from tracker.registry import BOBBY2_NAMES, build_tracker
+
+    t = config.tracker
+    try:
+        if t.name in BOBBY2_NAMES and (t.params or t.model):
+            from pathlib import Path
+
+            from tracker.bobby2 import build_bobby2
+            from tracker.bobby2.params import Bobby2Params
+
+            try:
+                params = Bobby2Params(**t.params)
+            except TypeError as exc:
+                raise ConfigError(f"tracker.params: {exc}") from exc
+            if t.model:
+                return build_bobby2(t.name, threads=t.threads, params=replace(params, model=Path(t.model)))
+            return build_bobby2(t.name, threads=t.threads, params=params)
+        return build_tracker(t.name, threads=t.threads)
+    except TrackerError as exc:
+        raise ServiceError(f"tracker {t.name}: {exc}") from exc
+
+
+class FollowService:
+    """Everything `tu3-follow run` runs. Parts may be injected (tests, the harness); the rest is built."""
+
+    def __init__(self, config: AppConfig, clock: Any = None, notifier: Any = None, *, source: Any = None,
+                 tracker: Any = None, link: Any = None, loop: bool = False) -> None:
+        from app.notify import SystemdNotifier
+        from drivers.clock import MonotonicClock
+
+        self.config = config
+        self.clock = clock or MonotonicClock()
+        self.notifier = notifier or SystemdNotifier.from_env()
+        self._source, self._tracker, self._link = source, tracker, link
+        self._loop = loop
+        self.pipeline: Any = None
+        self.telemetry: Any = None
+        self._started: list[str] = []
+        self._stop = threading.Event()
+        self._last_status = ""
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Camera, model, link, pipeline, telemetry; READY=1 at the end. ServiceError names the part that failed."""
+        from app.pipeline import FollowPipeline
+        from drivers.errors import LinkError
+        from drivers.frames import FrameSourceError
+        from drivers.mavlink_link import MavLink
+
+        cfg = self.config
+        self.notifier.status("starting: camera")
+        source = self._source or open_camera(cfg, self.clock, self._loop)
+        try:
+            source.open()
+        except FrameSourceError as exc:
+            raise ServiceError(f"camera {cfg.machine.camera}: {exc}") from exc
+        self._source = source
+        self._started.append("camera")
+        self.notifier.status("starting: model")
+        self._tracker = self._tracker or build_configured_tracker(cfg)
+        self.notifier.status("starting: link")
+        link = self._link or MavLink(link_config(cfg), self.clock)
+        if self._link is None:
+            try:
+                link.start()
+            except LinkError as exc:
+                raise ServiceError(f"link {cfg.machine.link}: {exc}") from exc
+            self._started.append("link")
+        self._link = link
+        self.pipeline = FollowPipeline(cfg, source, self._tracker, link, self.clock)
+        self.pipeline.attach_link_handlers()
+        self.pipeline.supervisor.add_listener(lambda old, new, why: self._status(f"{new.value}: {why}"))
+        if cfg.telemetry.enabled:
+            from app.telemetry import Telemetry
+
+            self.telemetry = Telemetry(cfg, self.pipeline)
+            self.pipeline.add_sink(self.telemetry.sink)
+            self.telemetry.start()
+            self._started.append("telemetry")
+        self._add_recorder()
+        self.pipeline.start()
+        self._started.append("pipeline")
+        self.notifier.ready(f"ready: {self.pipeline.state.value} (camera {cfg.machine.camera}, "
+                            f"tracker {getattr(self._tracker, 'name', '?')}, link {cfg.machine.link})")
+        log.info("follow service up (vehicle %s)", cfg.machine.vehicle_id)
+
+    def _add_recorder(self) -> None:
+        """Flight recording when machine.record_dir is set and the recorder (app/recorder.py) is built."""
+        if not self.config.machine.record_dir:
+            return
+        try:
+            from app import recorder  # type: ignore[attr-defined]
+        except ImportError:
+            log.warning("machine.record_dir is set but app.recorder is not part of this build: not recording")
+            return
+        sink = recorder.open_recorder(self.config, self.pipeline) if hasattr(recorder, "open_recorder") else None
+        if sink is not None:
+            self.pipeline.add_sink(sink)
+
+    def request_stop(self) -> None:
+        """From a signal handler or another thread: make `run_forever()` return."""
+        self._stop.set()
+
+    def run_forever(self, check_every: float | None = None) -> None:
+        """Ping the watchdog while frames are processed, until request_stop()."""
+        interval = self.notifier.watchdog_interval()
+        period = check_every or (min(interval / 2, 1.0) if interval else 1.0)
+        last_frames = -1
+        while not self._stop.wait(period):
+            stats = self.pipeline.stats
+            if stats.frames != last_frames:
+                self.notifier.watchdog()
+                last_frames = stats.frames
+            self._status(f"{self.pipeline.state.value}: {self.pipeline.reason} ({stats.fps:.1f} fps)")
+
+    def stop(self) -> None:
+        """Stop commanding first (zero setpoint if following), then every thread in reverse order."""
+        self.notifier.stopping("stopping: zero setpoint sent, closing")
+        if "pipeline" in self._started:
+            self.pipeline.stop(reason="service stopping")
+        if "telemetry" in self._started:
+            self.telemetry.stop()
+        if "link" in self._started:
+            self._link.stop()
+        if "camera" in self._started:
+            self._source.close()
+        self._started.clear()
+        log.info("follow service stopped")
+
+    def _status(self, text: str) -> None:
+        if text != self._last_status:
+            self._last_status = text
+            self.notifier.status(text)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = apply_overrides(load_config(args.config), args)
+    except ConfigError as exc:
+        print(f"tu3-follow run: {exc}", file=sys.stderr)
+        return 2
+    service = FollowService(config, loop=args.loop)
+    previous = {s: signal.signal(s, lambda *_: service.request_stop()) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        service.start()
+        service.run_forever()
+        return 0
+    except AppError as exc:
+        log.error("%s", exc)
+        print(f"tu3-follow run: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        service.stop()
+        for s, h in previous.items():
+            signal.signal(s, h)
