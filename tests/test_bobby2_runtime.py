@@ -394,3 +394,10 @@ def test_relock_needs_the_stricter_threshold(toy_dir):
     assert r.present and t.lost_frames == 0
     r = t.update(scene(c, value=180))  # once locked, the normal presence threshold applies again
     assert r.present
+
+
+def test_build_bobby2_honours_a_model_in_params(toy_dir):
+    t = build_bobby2("bobby2", threads=1, params=Bobby2Params(model=toy_dir / "toy_map", xi=3))
+    assert t.name == "bobby2" and t.params.xi == 3 and t.track_path == toy_dir / "toy_map.track.onnx"
+    with pytest.raises(TrackerUnavailable, match="unknown BOBBY2 variant"):
+        build_bobby2("bobby9", params=Bobby2Params(model=toy_dir / "toy_map"))

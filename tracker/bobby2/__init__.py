@@ -50,9 +50,15 @@ def model_stem(variant: str, models_dir: Path | None = None) -> Path:
 
 
 def build_bobby2(variant: str, threads: int = 1, params: Bobby2Params | None = None) -> Bobby2Tracker:
-    """A ready BOBBY2 tracker for "bobby2", "bobby2-int8" or "bobby2-paper" (default parameters)."""
-    stem = model_stem(variant)
+    """A ready BOBBY2 tracker for "bobby2", "bobby2-int8" or "bobby2-paper".
+
+    `params` (default: Bobby2Params()) may name its own model stem in `params.model`; otherwise the
+    variant's shipped model in tracker/models/ is used. `threads` always wins over `params.threads`.
+    """
     base = params or Bobby2Params()
+    if variant not in VARIANT_STEMS:
+        raise TrackerUnavailable(f"unknown BOBBY2 variant {variant!r}; known: {', '.join(VARIANT_STEMS)}")
+    stem = Path(base.model) if base.model is not None else model_stem(variant)
     return Bobby2Tracker(dataclasses.replace(base, model=stem, threads=threads), name=variant)
 
 
