@@ -24,11 +24,12 @@ import numpy as np
 import pytest
 import zenoh
 
+from app.config import ZenohConfig
 from app.gcs_ui.errors import CommandRejected, GcsUiError
 from app.gcs_ui.gate import PageCommand, Unlocks, check_follow, parse_page_command, vehicle_request
 from app.gcs_ui.server import GcsUi, UiConfig
-from app.gcs_ui.session import open_session
 from app.gcs_ui.vehicle import TrackInfo, VehicleSnapshot, VehicleWatch, key_for
+from app.telemetry import open_session, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTEFACTS = ROOT / "out" / "test-artefacts"
@@ -205,7 +206,8 @@ def vehicle() -> Iterator[ScriptedVehicle]:
 
 
 def _ui(vehicle: ScriptedVehicle, **kw: Any) -> Iterator[GcsUi]:
-    session = open_session([f"tcp/127.0.0.1:{vehicle.port}"])
+    zc = ZenohConfig(mode="peer", listen=(), connect=(f"tcp/127.0.0.1:{vehicle.port}",))
+    session = open_session(zenoh_config(zc), "the test's ground station")
     config = UiConfig(vehicle=vehicle.vehicle, port=0, token=TOKEN, **kw)
     ui = GcsUi(config, VehicleWatch(session, vehicle.vehicle, vehicle_timeout=config.vehicle_timeout,
                                     viewer_lease=config.viewer_lease))
@@ -575,3 +577,42 @@ def test_browser_watch_draw_follow_and_stop(vehicle: ScriptedVehicle, ui: GcsUi,
 
     page.close()
     assert errors == []
+
+
+# ------------------------------------------------------------------------------ the command line
+
+
+def test_cli_serves_the_view_and_stops_cleanly_on_sigterm(vehicle: ScriptedVehicle) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "gcs", "ui", "--vehicle", vehicle.vehicle, "--port", "0",
+         "--connect", f"tcp/127.0.0.1:{vehicle.port}", "--token", TOKEN],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.startswith("ground-station view: http://127.0.0.1:"), line
+        url = line.split()[2]
+
+        def state() -> dict[str, Any]:
+            with urllib.request.urlopen(url + "api/state", timeout=5) as r:
+                return dict(json.loads(r.read()))
+
+        s = wait_until(lambda: (s := state())["alive"] and s, "the CLI's view hears the vehicle")
+        assert s["vehicle"] == vehicle.vehicle and s["frame_size"] == [FRAME_W, FRAME_H]
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_cli_rejects_a_bad_vehicle_id() -> None:
+    from app.cli import main
+
+    assert main(["gcs", "ui", "--vehicle", "a/b", "--token", TOKEN]) == 2

@@ -19,11 +19,8 @@ Binds 127.0.0.1 by default; on loopback the Host header must name loopback (no D
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import secrets
-import signal
 import threading
 from dataclasses import dataclass
 from http import HTTPStatus
@@ -64,7 +61,8 @@ class UiConfig:
     vehicle: str = "tu3"
     host: str = "127.0.0.1"
     port: int = 8080
-    token: str = ""
+    token: str = ""  # unlocks a page for commands
+    vehicle_token: str | None = None  # the vehicle's telemetry.command_token; None = the same as `token`
     vehicle_timeout: float = 3.0
     viewer_lease: float = 4.0
     command_timeout: float = 2.0
@@ -170,7 +168,7 @@ class GcsUi:
             result["cmd"] = cmd.cmd
             if cmd.cmd == "follow":
                 check_follow(cmd, self.watch.snapshot(), min_box_px=self.config.min_box_px)
-            request = vehicle_request(cmd, self.config.token)
+            request = vehicle_request(cmd, self.config.vehicle_token or self.config.token)
         except CommandRejected as exc:
             log.info("command refused before sending: %s", exc)
             result["reason"] = str(exc)
@@ -286,66 +284,3 @@ class _Handler(BaseHTTPRequestHandler):
             self._json(HTTPStatus.OK, self.ui.command(body))
         else:
             self._json(HTTPStatus.NOT_FOUND, {"reason": f"no such path {path}"})
-
-
-# -------------------------------------------------------------------- command line
-
-
-def add_ui_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of `tu3-follow gcs ui` (app/gcs.py adds a `ui` subparser and calls this)."""
-    parser.add_argument("--vehicle", default="tu3", help="vehicle id: the <vehicle> in tu3/<vehicle>/... (default tu3)")
-    parser.add_argument(
-        "--connect",
-        action="append",
-        default=None,
-        metavar="ENDPOINT",
-        help="zenoh endpoint of the vehicle or router, e.g. tcp/192.168.1.10:7447 (repeatable; default tcp/127.0.0.1:7447)",
-    )
-    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1: this laptop only)")
-    parser.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
-    parser.add_argument(
-        "--token",
-        default=None,
-        help="operator token that unlocks commands on a page (default: $TU3_GCS_TOKEN, else a random one is printed)",
-    )
-    parser.add_argument("--vehicle-timeout", type=float, default=3.0, help="seconds of silence before the vehicle counts as gone")
-
-
-def run_ui(args: argparse.Namespace) -> int:
-    """Serve the view until SIGINT/SIGTERM. Returns a process exit code."""
-    import os
-
-    from app.gcs_ui.session import open_session
-
-    token = args.token or os.environ.get("TU3_GCS_TOKEN") or secrets.token_urlsafe(6)
-    try:
-        config = UiConfig(
-            vehicle=args.vehicle, host=args.host, port=args.port, token=token, vehicle_timeout=args.vehicle_timeout
-        )
-    except GcsUiError as exc:
-        print(f"tu3-follow gcs ui: {exc}")
-        return 2
-    endpoints = args.connect or ["tcp/127.0.0.1:7447"]
-    try:
-        session = open_session(endpoints)
-    except GcsUiError as exc:
-        print(f"tu3-follow gcs ui: {exc}")
-        return 1
-    ui = GcsUi(config, VehicleWatch(session, config.vehicle, vehicle_timeout=config.vehicle_timeout))
-    done = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: done.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        ui.start()
-        print(f"ground-station view: {ui.url}  (vehicle {config.vehicle} via {', '.join(endpoints)})")
-        if not args.token and not os.environ.get("TU3_GCS_TOKEN"):
-            print(f"operator token for this run: {token}")
-        done.wait()
-    except GcsUiError as exc:
-        print(f"tu3-follow gcs ui: {exc}")
-        return 1
-    finally:
-        ui.stop()
-        session.close()
-        for s, h in previous.items():
-            signal.signal(s, h)
-    return 0
