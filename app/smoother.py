@@ -176,10 +176,10 @@ class Smoother:
         d2 = float((y.T @ np.linalg.solve(S, y))[0, 0])
         if d2 > self.config.gate_sigma**2:
             self._rejects += 1
-            self.rejected += 1
             if self._rejects >= self.config.reset_after_rejects:
-                self._seed(z, t)
+                self._seed(z, t)  # that many in a row: the target really is there (re-detection)
                 return True
+            self.rejected += 1
             return False
         kf.update(z.reshape(3, 1))
         self._t_measured = t

@@ -1,0 +1,113 @@
+"""Kalman smoother: geometry, convergence, latency compensation, gating, coasting, and the cv/ca measurement."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from app.config import SmootherConfig
+from app.smoother import Camera, Smoother, evaluate_on_boxes
+from tracker.base import TrackResult
+
+W, H = 640, 480
+
+
+def box_at(cx: float, cy: float, size: float = 0.1) -> TrackResult:
+    w, h = size * W, size * H
+    return TrackResult((cx * W - w / 2, cy * H - h / 2, w, h), 0.9, True)
+
+
+def test_camera_geometry_matches_the_fov() -> None:
+    cam = Camera.from_fov(65.0, 0.0, W, H)
+    assert cam.bearing(0.5) == 0.0 and cam.elevation(0.5) == 0.0
+    assert cam.bearing(1.0) == pytest.approx(math.radians(32.5))
+    assert cam.bearing(0.0) == pytest.approx(-math.radians(32.5))
+    assert cam.elevation(0.0) > 0 > cam.elevation(1.0)  # top of the image = above the axis
+    # square pixels: vertical half-FOV from the aspect ratio
+    assert math.tan(-cam.elevation(1.0)) == pytest.approx(math.tan(math.radians(32.5)) * H / W)
+
+
+def test_tracks_a_moving_target_and_compensates_latency() -> None:
+    sm = Smoother(SmootherConfig())
+    v = 0.1  # normalised per second, rightward
+    for i in range(60):
+        t = i / 30
+        est = sm.update(box_at(0.3 + v * t, 0.5), (W, H), t, t + 0.1)
+    assert est.valid and est.accepted
+    # the estimate refers to "now" = capture + 100 ms: the target has moved on by v * 0.1
+    assert est.cx == pytest.approx(0.3 + v * (59 / 30 + 0.1), abs=2e-3)
+    assert est.bearing_rate > 0
+    no_comp = Smoother(SmootherConfig(latency_compensation=False))
+    for i in range(60):
+        t = i / 30
+        est2 = no_comp.update(box_at(0.3 + v * t, 0.5), (W, H), t, t + 0.1)
+    assert est2.cx == pytest.approx(0.3 + v * 59 / 30, abs=2e-3)
+
+
+def test_gating_rejects_a_jump_then_reseeds_after_repeated_rejections() -> None:
+    cfg = SmootherConfig(reset_after_rejects=3)
+    sm = Smoother(cfg)
+    t = 0.0
+    for i in range(30):
+        t = i / 30
+        sm.update(box_at(0.5, 0.5), (W, H), t, t)
+    for k in range(2):
+        t += 1 / 30
+        est = sm.update(box_at(0.9, 0.2), (W, H), t, t)
+        assert not est.accepted and est.cx == pytest.approx(0.5, abs=0.01), f"jump {k} was not gated"
+    t += 1 / 30
+    est = sm.update(box_at(0.9, 0.2), (W, H), t, t)
+    assert est.accepted and est.cx == pytest.approx(0.9)  # the third one in a row re-seeds: it really moved
+    assert sm.rejected == 2
+
+
+def test_predicts_through_gaps_then_goes_invalid() -> None:
+    cfg = SmootherConfig(max_coast=0.5)
+    sm = Smoother(cfg)
+    for i in range(30):
+        t = i / 30
+        sm.update(box_at(0.4 + 0.1 * t, 0.5), (W, H), t, t)
+    t_last = 29 / 30
+    mid = sm.update(None, (W, H), t_last + 0.3, t_last + 0.3)
+    assert mid.valid and not mid.accepted and mid.age == pytest.approx(0.3)
+    assert mid.cx == pytest.approx(0.4 + 0.1 * (t_last + 0.3), abs=5e-3)  # kept moving
+    late = sm.predict(t_last + 0.6)
+    assert not late.valid and late.age == pytest.approx(0.6)
+
+
+def test_absent_or_degenerate_boxes_are_not_measurements() -> None:
+    sm = Smoother(SmootherConfig())
+    est = sm.update(TrackResult((10, 10, 20, 20), 0.9, False), (W, H), 0.0, 0.0)
+    assert not est.valid and not sm.initialised
+    est = sm.update(TrackResult((10, 10, 0, 20), 0.9, True), (W, H), 0.0, 0.0)
+    assert not sm.initialised
+
+
+def _clips(root: Path) -> list[tuple[np.ndarray, tuple[int, int]]]:
+    out = []
+    for name in (root / "list.txt").read_text().split():
+        gt = np.loadtxt(root / name / "groundtruth.txt", delimiter=",")
+        img = cv2.imread(str(root / name / "00000001.jpg"))
+        assert img is not None, f"{root / name}: first frame unreadable"
+        out.append((gt, (img.shape[1], img.shape[0])))
+    return out
+
+
+@pytest.mark.shared
+def test_measured_on_real_ground_truth_cv_beats_raw_and_ca(sot_dir: Path) -> None:
+    """The measurement behind the default (app/smoother.py docstring): noisy GT boxes with gaps and drops."""
+    clips = _clips(sot_dir)
+
+    def mean(cfg: SmootherConfig) -> dict[str, float]:
+        runs = [evaluate_on_boxes(gt, size, cfg) for gt, size in clips]
+        return {k: float(np.mean([r[k] for r in runs])) for k in ("raw", "smoothed", "size")}
+
+    cv = mean(SmootherConfig(model="cv"))
+    ca = mean(SmootherConfig(model="ca"))
+    assert cv["smoothed"] < cv["raw"] * 0.95, cv
+    assert cv["smoothed"] < ca["smoothed"], (cv, ca)
+    assert cv["size"] < 0.015  # below the injected size noise
