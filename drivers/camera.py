@@ -218,6 +218,8 @@ class V4L2Camera:
         self._reconnects = 0
         self._times: deque[float] = deque(maxlen=30)
         self._error: str | None = None
+        self._delay = config.reconnect_min_s  # next backoff wait; back to the minimum after each good frame
+        self._frames_at_reconnect = -1  # frame count when the device was last reopened
         self.mode: dict[str, Any] = {}
 
     # ---- FrameSource --------------------------------------------------------------------------
@@ -232,6 +234,7 @@ class V4L2Camera:
             ok, img = cap.read()
             if ok and img is not None:
                 break
+            time.sleep(0.02)  # a failing read returns at once; do not spin
             if time.monotonic() > deadline:
                 cap.release()
                 raise CameraError(f"camera {self.config.path}: opened ({self._mode_text()}) but gave no frame "
@@ -337,6 +340,7 @@ class V4L2Camera:
             self._newest = Frame(image=img, t_capture=t, seq=self._seq)
             self._newest_taken = False
             self._times.append(t)
+            self._delay = self.config.reconnect_min_s
             self._cond.notify_all()
 
     def _grab_loop(self) -> None:
@@ -354,12 +358,24 @@ class V4L2Camera:
                 self._publish(img)
                 continue
             self._error = self._error or "read returned no frame (unplugged or stalled)"
-            logger.warning("camera %s: %s; reconnecting", self.config.path, self._error)
             cap.release()
             self._cap = None
+            if self._frames == self._frames_at_reconnect:
+                # reopened but not one frame since: wait before the next try instead of spinning open/close
+                logger.warning("camera %s: %s right after reconnecting; next try in %.2f s",
+                               self.config.path, self._error, self._delay)
+                if self._stop.wait(self._backoff()):
+                    return
+            else:
+                logger.warning("camera %s: %s; reconnecting", self.config.path, self._error)
+
+    def _backoff(self) -> float:
+        """The wait to use now; doubles the next one up to reconnect_max_s."""
+        delay = self._delay
+        self._delay = min(delay * 2, self.config.reconnect_max_s)
+        return delay
 
     def _reconnect(self) -> None:
-        delay = self.config.reconnect_min_s
         attempt = 0
         while not self._stop.is_set():
             attempt += 1
@@ -367,14 +383,14 @@ class V4L2Camera:
                 cap = self._open_capture()
                 self._check_mode(cap)
             except CameraError as e:
-                logger.warning("camera reconnect attempt %d failed: %s; next in %.2f s", attempt, e, delay)
-                if self._stop.wait(delay):
+                logger.warning("camera reconnect attempt %d failed: %s; next in %.2f s", attempt, e, self._delay)
+                if self._stop.wait(self._backoff()):
                     return
-                delay = min(delay * 2, self.config.reconnect_max_s)
                 continue
             self._cap = cap
             with self._cond:
                 self._reconnects += 1
+                self._frames_at_reconnect = self._frames
             self._error = None
             logger.info("camera %s reconnected after %d attempt(s)", self.config.path, attempt)
             return

@@ -152,12 +152,11 @@ def test_reconnects_after_read_failure_and_keeps_counting(video: Path, caplog: p
     try:
         for _ in range(3):
             opened[0].tickets.release()  # reads 2 and 3 succeed, read 4 fails
-        assert wait_until(lambda: cam.stats.frames == 3)
-        opened[0].tickets.release()
-        assert wait_until(lambda: cam.stats.reconnects == 1 and len(opened) == 2)
-        assert cam.last_error is None
+        # the reopened device delivers its first frame without a ticket, then waits
+        assert wait_until(lambda: cam.stats.reconnects == 1 and cam.stats.frames == 4)
+        assert len(opened) == 2 and cam.last_error is None
         opened[1].tickets.release()
-        assert wait_until(lambda: cam.stats.frames == 5)  # 3 + the reconnected device's first two reads
+        assert wait_until(lambda: cam.stats.frames == 5)
         seqs = []
         while (f := cam.read(timeout=0.01)) is not None:
             seqs.append(f.seq)
@@ -256,3 +255,26 @@ def test_camera_config_validation(kw: dict[str, Any], why: str) -> None:
 
 def test_bare_index_means_dev_video() -> None:
     assert CameraConfig(device="2").path == "/dev/video2"
+
+
+def test_device_that_opens_but_never_streams_backs_off_instead_of_spinning(
+        video: Path, caplog: pytest.LogCaptureFixture) -> None:
+    caps: list[GatedCapture] = []
+
+    def factory(cfg: CameraConfig) -> GatedCapture:
+        caps.append(GatedCapture(video, fail_after=1 if not caps else 0))  # later opens give no frame at all
+        caps[-1].gated = bool(len(caps) > 1)  # the failing reads need no ticket
+        caps[-1].tickets.release(1000)
+        return caps[-1]
+
+    cam = V4L2Camera(config(), ManualClock(), factory)
+    cam.open()
+    try:
+        assert wait_until(lambda: cam.stats.reconnects >= 4)
+        waits = [r.getMessage() for r in caplog.records if "right after reconnecting" in r.getMessage()]
+        assert [w.rsplit("next try in ", 1)[1] for w in waits[:3]] == ["0.01 s", "0.02 s", "0.04 s"]
+        assert cam.stats.frames == 1 and cam.last_error is not None
+    finally:
+        for c in caps:
+            c.shutdown.set()
+        cam.close()
