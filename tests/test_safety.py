@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -214,8 +214,9 @@ class Rig:
         return self.copter.mark()
 
 
-def make_rig(config: AppConfig | None = None) -> Iterator[Rig]:
-    clock = ManualClock(1000.0)
+def make_rig(config: AppConfig | None = None, clock: Any = None) -> Generator[Rig, None, None]:
+    """Link + copter + scripted source/tracker + pipeline; `clock` defaults to a ManualClock at t=1000."""
+    clock = clock or ManualClock(1000.0)
     link = MavLink(LinkConfig(url="udpin:127.0.0.1:0", stream_rates={},
                               camera_info=CameraInfo(resolution_h=W, resolution_v=H)), clock)
     link.start()
