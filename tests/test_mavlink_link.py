@@ -416,3 +416,31 @@ def test_probe_link_reports_vehicle_or_silence() -> None:
         t.join()
         peer.close()
     assert report["ok"] is True and report["mode"] == "GUIDED" and report["armed"] is True
+
+
+def test_serial_link_over_a_pty() -> None:
+    """A serial URL with a baud suffix, through a pseudo-terminal pair (needs pyserial, as on the Pi)."""
+    pytest.importorskip("serial", reason="pyserial is needed for serial links (/dev/serial0)")
+    import os
+    import select
+
+    master, slave = os.openpty()
+    try:
+        autopilot = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        with MavLink(LinkConfig(url=f"{os.ttyname(slave)}:921600"), ManualClock()) as lk:
+            hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                   mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED, 0, 3)
+            os.write(master, hb.pack(autopilot))
+            assert wait_until(lambda: lk.state.mode == "GUIDED")
+            lk.send_stop()
+            got: list[Any] = []
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline and not any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+                                                          for m in got):
+                if select.select([master], [], [], 0.1)[0]:
+                    got += autopilot.parse_buffer(os.read(master, 4096)) or []
+            sp = next(m for m in got if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+            assert sp.type_mask == 0x5C7 and (sp.vx, sp.yaw_rate) == (0.0, 0.0)
+    finally:
+        os.close(master)
+        os.close(slave)
