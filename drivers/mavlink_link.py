@@ -53,6 +53,9 @@ GIMBAL_FLAGS = mavlink.GIMBAL_MANAGER_FLAGS_ROLL_LOCK | mavlink.GIMBAL_MANAGER_F
 #: Ask for streams again when the autopilot was silent this long (it rebooted or the link dropped).
 STREAM_REQUEST_SILENCE_S = 5.0
 
+#: Connection strings MavLink accepts (pymavlink syntax; mavsdk-style "udp://" is refused with a hint).
+URL_PREFIXES = ("udpin:", "udpout:", "udpbcast:", "udp:", "tcp:", "tcpin:", "/dev/", "COM")
+
 ARDUCOPTER_MODES: dict[str, int] = {name: number for number, name in mavutil.mode_mapping_acm.items()}
 
 
@@ -87,6 +90,9 @@ class LinkConfig:
     def __post_init__(self) -> None:
         if not self.url:
             raise LinkConfigError("url: empty; e.g. 'udpin:127.0.0.1:14550' or '/dev/serial0:921600'")
+        if "://" in self.url or not self.url.startswith(URL_PREFIXES):
+            raise LinkConfigError(f"url: {self.url!r} is not a pymavlink connection string; use udpin:HOST:PORT, "
+                                  f"udpout:HOST:PORT, tcp:HOST:PORT or a serial device /dev/...[:BAUD]")
         for name in ("system_id", "component_id", "camera_component_id", "target_system", "target_component"):
             value = getattr(self, name)
             if not isinstance(value, int) or not 1 <= value <= 255:
@@ -177,6 +183,7 @@ class MavLink:
         self._ack_waiters: dict[int, list[Any]] = {}
         self._last_vehicle_hb = float("-inf")
         self._text_id = 0  # STATUSTEXT chunk group id, 1..65535
+        self._vehicle_seen = threading.Event()
         self.camera = CameraTrackingComponent(config.camera_info, config.tracking_status_hz, self._time_boot_ms)
         self._key = load_key(config.signing_key_path) if config.signing_key_path else None
         self.on("HEARTBEAT", self._on_heartbeat)
@@ -287,6 +294,10 @@ class MavLink:
     def state(self) -> VehicleState:
         with self._state_lock:
             return self._state
+
+    def wait_for_vehicle(self, timeout: float) -> bool:
+        """Block up to `timeout` real seconds for the autopilot's first heartbeat; True once heard."""
+        return self._vehicle_seen.wait(timeout)
 
     @property
     def stats(self) -> LinkStats:
@@ -499,6 +510,7 @@ class MavLink:
                 old, mode=mode, armed=bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED),
                 autopilot=int(msg.autopilot), vehicle_type=int(msg.type), system_id=int(msg.get_srcSystem()),
                 t_heartbeat=now, heartbeats=old.heartbeats + 1)
+        self._vehicle_seen.set()
         if old.mode != mode or old.armed != self._state.armed:
             logger.info("vehicle: mode %s, %s", mode, "armed" if self._state.armed else "disarmed")
         if silent_for > STREAM_REQUEST_SILENCE_S:
@@ -571,9 +583,7 @@ def probe_link(config: LinkConfig, clock: Clock, timeout: float = 3.0) -> dict[s
         report["error"] = str(e)
         return report
     try:
-        deadline = time.monotonic() + timeout
-        while link.state.heartbeats == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        link.wait_for_vehicle(timeout)
         s = link.state
         if s.heartbeats == 0:
             report["error"] = (f"no heartbeat from ({config.target_system}, {config.target_component}) within "

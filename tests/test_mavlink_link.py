@@ -119,6 +119,7 @@ def test_identity_two_heartbeats_onboard_controller_and_camera(link: MavLink, co
 
 
 def test_state_mode_armed_attitude_and_heartbeat_age(link: MavLink, copter: Peer, clock: ManualClock) -> None:
+    assert link.wait_for_vehicle(0.0) is True
     assert link.state.mode == "LOITER" and not link.state.armed
     assert link.state.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     assert link.state.vehicle_type == mavlink.MAV_TYPE_QUADROTOR
@@ -322,6 +323,8 @@ def test_real_clock_heartbeat_age_grows() -> None:
     ({"stream_rates": {"NOT_A_MESSAGE": 1.0}}, "NOT_A_MESSAGE"),
     ({"stream_rates": {"ATTITUDE": -1.0}}, "stream_rates.ATTITUDE"),
     ({"tracking_status_hz": float("nan")}, "tracking_status_hz"),
+    ({"url": "udp://127.0.0.1:14550"}, "not a pymavlink connection string"),
+    ({"url": "127.0.0.1:14550"}, "udpin:HOST:PORT"),
 ])
 def test_link_config_rejects_bad_values_naming_the_field(kwargs: dict[str, Any], field: str) -> None:
     with pytest.raises(LinkConfigError, match=field):
@@ -394,6 +397,9 @@ def test_udpout_link_reaches_a_listening_peer() -> None:
 
 
 def test_probe_link_reports_vehicle_or_silence() -> None:
+    quiet = MavLink(LinkConfig(url="udpin:127.0.0.1:0"), ManualClock())
+    with quiet:
+        assert quiet.wait_for_vehicle(0.05) is False
     silent = probe_link(LinkConfig(url="udpin:127.0.0.1:0"), ManualClock(), timeout=0.2)
     assert silent["ok"] is False and "no heartbeat" in silent["error"]
     bad = probe_link(LinkConfig(url="/dev/nonexistent-serial"), ManualClock(), timeout=0.2)
