@@ -77,6 +77,7 @@ class _ClockedSource:
         self._t_open = 0.0
         self._last_frame_t = -math.inf
         self.truths: dict[int, FrameTruth] = {}
+        self.last_image: np.ndarray | None = None  # the newest delivered image (for overlays)
 
     # -------------------------------------------------------------- FrameSource
     def open(self) -> None:
@@ -116,6 +117,7 @@ class _ClockedSource:
             return None
         image, truth = produced
         self.truths[self._seq] = truth
+        self.last_image = image
         self._frames += 1
         self._last_frame_t = now
         return Frame(image, now, self._seq)

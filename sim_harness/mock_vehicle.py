@@ -193,6 +193,9 @@ class MockVehicle:
         self._link_down = False
         self._boots = 0
         self._after_ack: list[str] = []
+        self._sent = 0  # messages that left the socket (to at least one client)
+        self._received = 0  # messages parsed, including those discarded while the link is down
+        self._heartbeats: list[tuple[float, str, bool]] = []  # (t, mode, armed) of every heartbeat sent
         self._boot(first=True)
 
     # ----------------------------------------------------------------- lifecycle
@@ -293,6 +296,22 @@ class MockVehicle:
             return len(self._setpoints)
 
     @property
+    def sent_count(self) -> int:
+        with self._lock:
+            return self._sent
+
+    @property
+    def received_count(self) -> int:
+        with self._lock:
+            return self._received
+
+    @property
+    def heartbeats_sent(self) -> list[tuple[float, str, bool]]:
+        """(t, mode, armed) of every HEARTBEAT sent: what a client could know about the vehicle, and when."""
+        with self._lock:
+            return list(self._heartbeats)
+
+    @property
     def commands(self) -> list[CommandRecord]:
         with self._lock:
             return list(self._commands)
@@ -372,6 +391,8 @@ class MockVehicle:
                 return n
             n += 1
             with self._lock:
+                if msg.get_type() != "BAD_DATA":
+                    self._received += 1
                 if self._link_down:
                     continue
                 self._handle(msg)
@@ -751,10 +772,16 @@ class MockVehicle:
     def _send(self, msg: Any) -> None:
         if self._conn is None or self._link_down:
             return
+        if hasattr(self._conn, "clients") and not self._conn.clients:
+            return  # udpin before the first client packet: nobody to send to
         try:
             self._conn.mav.send(msg)
-        except OSError as exc:  # nobody listening yet (udpin before the first client packet)
+        except OSError as exc:
             log.debug("mock vehicle: send failed: %s", exc)
+            return
+        self._sent += 1
+        if msg.get_type() == "HEARTBEAT":
+            self._heartbeats.append((self.clock.now(), self._mode, self._armed))
 
     def _ack(self, command: int, result: int) -> None:
         self._commands.append(CommandRecord(self.clock.now(), command, result, ""))

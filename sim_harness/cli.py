@@ -1,0 +1,177 @@
+"""Fly the real app against the mock ArduCopter on a procedural scene or footage (no hardware needed).
+
+  tu3-follow sim --demo --out out/demo          the demo: follow on the procedural scene (+ a shared clip)
+  tu3-follow sim --list                          the scenario catalogue
+  tu3-follow sim --scenario NAME --report OUT.json [--video OUT.mp4] [--plot OUT.png]
+  tu3-follow sim --scenario all --report OUT.json   every scenario
+  tu3-follow sim --footage DIR --report OUT.json    follow the annotated target of a GOT-10k-layout clip
+
+Stepped (deterministic) by default; --realtime runs on the wall clock with the app's own threads.
+Exit status: 0 when every judged check passed (the demo: when no unsafe setpoint was seen), 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+#: The shared clip the demo also flies when ../shared is present (a walking person, UAV123).
+DEMO_CLIP = ("data", "sot", "person12_1")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    what = parser.add_mutually_exclusive_group()
+    what.add_argument("--demo", action="store_true", help="the demo: procedural follow (+ a shared clip if present)")
+    what.add_argument("--scenario", metavar="NAME", help="one scenario from --list, or 'all'")
+    what.add_argument("--footage", metavar="DIR", type=Path, help="a GOT-10k-layout clip or a video file to follow")
+    what.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    parser.add_argument("--out", type=Path, default=Path("out/sim"), help="output folder (demo; default out/sim)")
+    parser.add_argument("--report", type=Path, help="write the scenario report(s) as JSON here")
+    parser.add_argument("--video", type=Path, help="write the overlay video here (one scenario)")
+    parser.add_argument("--plot", type=Path, help="write the bearing/setpoint/state plot here (one scenario)")
+    parser.add_argument("--tracker", default="bobby2",
+                        help="tracker name (default bobby2; falls back to nano, csrt, null with a logged reason)"
+                             "; 'oracle' = ground truth (tests the app, not the tracker)")
+    parser.add_argument("--threads", type=int, default=1, help="tracker threads (default 1)")
+    parser.add_argument("--config", help="app config TOML (default: the packaged defaults)")
+    parser.add_argument("--size", default="640x480", help="procedural camera image size WxH (default 640x480)")
+    parser.add_argument("--duration", type=float, help="override the scenario length (s)")
+    parser.add_argument("--realtime", action="store_true", help="run on the wall clock (app threads) instead of stepped")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--shared", type=Path, default=None, help="the shared data folder (default ../shared)")
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"tu3-follow sim: --size must look like 640x480, got {text!r}") from None
+    if w < 64 or h < 48:
+        raise SystemExit(f"tu3-follow sim: --size {text} is too small (min 64x48)")
+    return w, h
+
+
+def _shared_dir(args: argparse.Namespace) -> Path:
+    if args.shared is not None:
+        return Path(args.shared)
+    return Path(__file__).resolve().parents[1].parent / "shared"
+
+
+def _fly(scenario: Any, options: Any, video: Path | None, plot: Path | None) -> Any:
+    """Run one scenario, with the overlay video and plot when asked; returns (report, result)."""
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    from sim_harness.report import OverlayVideo, plot_run, score
+    from sim_harness.runner import run
+
+    hooks = []
+    writer = OverlayVideo(video, scenario.fps) if video is not None else None
+    if writer is not None:
+        hooks.append(writer)
+    try:
+        with logging_redirect_tqdm():  # log lines above the progress bar, not through it
+            result = run(scenario, options, hooks)
+    finally:
+        if writer is not None:
+            writer.close()
+    report = score(result)
+    if plot is not None:
+        plot_run(result, plot)
+    return report, result
+
+
+def _print_report(report: Any) -> None:
+    for line in report.summary_lines():
+        print(line)
+
+
+def _write_json(path: Path, reports: list[Any], extra: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {**extra, "scenarios": {r.name: r.to_dict() for r in reports},
+            "passed": all(r.passed for r in reports),
+            "unsafe_setpoints": sum(r.unsafe_setpoints for r in reports)}
+    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    print(f"report: {path}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim_harness.runner import RunOptions, SimError
+    from sim_harness.scenarios import SCENARIOS, ScenarioError, footage_scenario, get_scenario
+
+    if args.list:
+        for name, sc in SCENARIOS.items():
+            print(f"{name:14s} {sc.duration:5.0f} s  {sc.description}")
+        print("footage-<clip>  --footage DIR: follow the annotated target of a GOT-10k-layout clip")
+        return 0
+    width, height = _size(args.size)
+    options = RunOptions(tracker=args.tracker, threads=args.threads, realtime=args.realtime, width=width,
+                         height=height, progress=not args.no_progress, config_path=args.config)
+    try:
+        if args.demo:
+            return _demo(args, options)
+        if args.footage is not None:
+            if not args.footage.exists():
+                print(f"tu3-follow sim: --footage {args.footage}: no such file or folder", file=sys.stderr)
+                return 2
+            scenarios = [footage_scenario(args.footage, args.duration)]
+        elif args.scenario:
+            names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+            scenarios = [get_scenario(n) for n in names]
+            if args.duration is not None:
+                scenarios = [replace(s, duration=args.duration, events=tuple(e for e in s.events
+                                                                            if e.t <= args.duration))
+                             for s in scenarios]
+        else:
+            print("tu3-follow sim: give --demo, --scenario NAME, --footage DIR or --list", file=sys.stderr)
+            return 2
+        if len(scenarios) > 1 and (args.video or args.plot):
+            print("tu3-follow sim: --video/--plot need a single scenario", file=sys.stderr)
+            return 2
+        reports = []
+        for sc in scenarios:
+            report, _ = _fly(sc, options, args.video, args.plot)
+            _print_report(report)
+            reports.append(report)
+        if args.report:
+            _write_json(args.report, reports, {"mode": "realtime" if args.realtime else "stepped"})
+        return 0 if all(r.passed for r in reports) else 1
+    except (ScenarioError, SimError) as exc:
+        print(f"tu3-follow sim: {exc}", file=sys.stderr)
+        return 2
+
+
+def _demo(args: argparse.Namespace, options: Any) -> int:
+    """The procedural follow, then the shared clip when ../shared is here; video, plots, JSON, summary."""
+    from sim_harness.scenarios import get_scenario
+
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    flights = [get_scenario("follow"), get_scenario("pilot-mode")]
+    clip = _shared_dir(args).joinpath(*DEMO_CLIP)
+    if clip.is_dir():
+        from sim_harness.scenarios import footage_scenario
+
+        flights.append(footage_scenario(clip))
+    else:
+        print(f"(no shared clip at {clip}: procedural scene only)")
+    if args.duration is not None:
+        flights = [replace(s, duration=args.duration, events=tuple(e for e in s.events if e.t <= args.duration))
+                   for s in flights]
+    reports = []
+    for sc in flights:
+        print(f"== {sc.name}: {sc.description}")
+        report, _ = _fly(sc, options, out / f"{sc.name}.mp4", out / f"{sc.name}.png")
+        _print_report(report)
+        reports.append(report)
+    _write_json(args.report or out / "summary.json", reports, {"mode": "demo"})
+    unsafe = sum(r.unsafe_setpoints for r in reports)
+    print(f"outputs in {out}/: " + ", ".join(f"{r.name}.mp4/.png" for r in reports) + ", summary.json")
+    print("demo: " + ("no unsafe setpoints" if unsafe == 0 else f"{unsafe} UNSAFE SETPOINTS"))
+    return 0 if unsafe == 0 else 1

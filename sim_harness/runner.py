@@ -1,0 +1,480 @@
+"""Closed loop: the real app (FollowPipeline + MavLink) flies the mock vehicle through a scenario.
+
+Wiring, exactly as on the vehicle except for the two ends:
+
+    ProceduralCamera / FootageCamera --frames--> FollowPipeline --setpoints--> MavLink
+          ^ renders from the true pose                                      | real MAVLink 2 bytes
+          +------------------------------ MockVehicle <---------------------+ over loopback UDP
+
+Stepped mode (default, deterministic): one `ManualClock`; each tick advances it by one camera frame
+period, applies the scenario's events, steps the mock (dynamics + telemetry), waits until the link
+has read every byte the mock sent, runs one `pipeline.step()`, then waits until the mock has read
+every byte the link sent. Nothing depends on thread timing, so a run is repeatable.
+Real-time mode: the same parts on the monotonic clock, the mock and the pipeline on their threads.
+
+Preflight is done the way a pilot does it (RC: GUIDED, arm, climb), so scenarios start airborne.
+The tracker comes from `tracker.registry.build_tracker` (default bobby2, then nano, csrt, null,
+each fallback logged). "oracle" is a test double that reports the scene's ground truth, used to test
+the app's logic independent of tracker quality.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.config import AppConfig, ControllerConfig, load_config
+from app.pipeline import FollowPipeline
+from app.records import CycleRecord
+from drivers.clock import Clock, ManualClock, MonotonicClock
+from drivers.mavlink_link import LinkConfig, MavLink
+from drivers.vehicle import TrackCommand, TrackCommandKind
+from sim_harness.cameras import Footage, FootageCamera, FrameTruth, ProceduralCamera, _ClockedSource
+from sim_harness.mock_vehicle import MockVehicle, MockVehicleConfig, SetpointRecord, VehicleSnapshot
+from sim_harness.scenarios import Event, Scenario
+from sim_harness.scene import CameraModel, Pose, SceneRenderer
+from tracker.base import Box, Tracker, TrackerUnavailable, TrackResult, check_box, check_frame
+
+log = logging.getLogger(__name__)
+
+#: Tried in order when the asked-for tracker cannot be built here.
+FALLBACKS: tuple[str, ...] = ("bobby2", "nano", "csrt", "null")
+
+
+class SimError(Exception):
+    """The closed loop could not be set up (link never came up, footage unreadable...)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    tracker: str = "bobby2"
+    threads: int = 1
+    realtime: bool = False
+    width: int = 640
+    height: int = 480
+    progress: bool = True
+    config_path: str | None = None
+    nano_dir: Path | None = None
+    fallback: bool = True  # try FALLBACKS when `tracker` cannot be built
+
+
+@dataclass(frozen=True, slots=True)
+class AppliedEvent:
+    t: float  # clock time
+    kind: str
+    detail: str
+    accepted: bool | None = None
+
+
+@dataclass
+class SimResult:
+    """Everything a run produced; `report.score()` turns it into numbers."""
+
+    scenario: Scenario
+    tracker: str
+    tracker_note: str
+    t_start: float
+    t_end: float = 0.0
+    wall_s: float = 0.0
+    records: list[CycleRecord] = field(default_factory=list)
+    truths: dict[int, FrameTruth] = field(default_factory=dict)
+    setpoints: list[SetpointRecord] = field(default_factory=list)
+    heartbeats: list[tuple[float, str, bool]] = field(default_factory=list)
+    events: list[AppliedEvent] = field(default_factory=list)
+    snapshots: list[VehicleSnapshot] = field(default_factory=list)
+    malformed: list[tuple[str, bool, str]] = field(default_factory=list)  # (what, accepted, reason)
+    limits: ControllerConfig = field(default_factory=ControllerConfig)
+    camera: CameraModel = field(default_factory=CameraModel)
+    sync_timeouts: int = 0
+
+
+FrameHook = Callable[[np.ndarray, CycleRecord | None, FrameTruth | None, VehicleSnapshot, float], None]
+
+
+class OracleTracker:
+    """Reports the camera's ground truth for the newest frame (a test double, not a tracker)."""
+
+    name = "oracle"
+
+    def __init__(self, camera: _ClockedSource) -> None:
+        self._camera = camera
+        self._box: Box | None = None
+
+    def init(self, frame: np.ndarray, box: Box) -> None:
+        check_frame(frame)
+        self._box = check_box(box, frame)
+
+    def update(self, frame: np.ndarray) -> TrackResult:
+        check_frame(frame)
+        truth = self._camera.last_truth
+        if truth is not None and truth.target.present and truth.target.box is not None:
+            self._box = truth.target.box
+            return TrackResult(self._box, 1.0, True)
+        return TrackResult(self._box or (0.0, 0.0, 1.0, 1.0), 0.0, False)
+
+
+def build_sim_tracker(options: RunOptions, camera: _ClockedSource) -> tuple[Tracker, str, str]:
+    """(tracker, its name, a note on any fallback taken)."""
+    from tracker.registry import build_tracker
+
+    if options.tracker == "oracle":
+        return OracleTracker(camera), "oracle", "ground-truth test double"
+    names = [options.tracker] + ([n for n in FALLBACKS if n != options.tracker] if options.fallback else [])
+    notes: list[str] = []
+    for name in names:
+        try:
+            tracker = build_tracker(name, threads=options.threads, nano_dir=options.nano_dir)
+        except TrackerUnavailable as exc:
+            log.warning("tracker %s unavailable: %s", name, exc)
+            notes.append(f"{name} unavailable: {exc}")
+            continue
+        if notes:
+            log.warning("using tracker %s instead of %s", name, options.tracker)
+        return tracker, name, "; ".join(notes)
+    raise SimError("no tracker could be built: " + "; ".join(notes))
+
+
+def sim_config(base: AppConfig, camera: CameraModel, target_size: float | None) -> AppConfig:
+    """The app config for the sim: the camera the scene renders with, and the target's starting size."""
+    cfg = base.with_value("smoother.hfov_deg", camera.hfov_deg)
+    cfg = cfg.with_value("controller.camera_pitch_deg", camera.mount_pitch_deg)
+    cfg = cfg.with_value("machine.camera_width", camera.width).with_value("machine.camera_height", camera.height)
+    if target_size is not None and 0.01 <= target_size <= 1.0:
+        cfg = cfg.with_value("controller.target_size", round(target_size, 4))
+    return cfg
+
+
+def _pose(vehicle: MockVehicle) -> Pose:
+    b = vehicle.snapshot().body
+    return Pose(b.north, b.east, b.down, b.roll, b.pitch, b.yaw)
+
+
+class ClosedLoop:
+    """One scenario run. Use `run()`; the pieces are attributes so tests can look inside."""
+
+    def __init__(self, scenario: Scenario, options: RunOptions, frame_hooks: Sequence[FrameHook] = ()) -> None:
+        self.scenario = scenario
+        self.options = options
+        self.frame_hooks = list(frame_hooks)
+        self.clock: Clock = MonotonicClock() if options.realtime else ManualClock(1000.0)
+        self.vehicle = MockVehicle(MockVehicleConfig(), self.clock)
+        self.link: MavLink | None = None
+        self.pipeline: FollowPipeline | None = None
+        self._pending: list[tuple[float, Callable[[], None]]] = []
+        self._spam_until = -math.inf
+        self._offsets = (0, 0)
+
+    # ------------------------------------------------------------------ setup
+    def _make_camera(self) -> tuple[_ClockedSource, CameraModel, float | None]:
+        sc = self.scenario
+        if sc.footage is not None:
+            footage = Footage.from_folder(sc.footage, sc.fps) if sc.footage.is_dir() else Footage.from_video(sc.footage)
+            cam = FootageCamera(footage, lambda: _pose(self.vehicle), self.clock, hfov_deg=65.0)
+            model = CameraModel(16, 16) if footage.boxes is None else None
+            size = None
+            if footage.frames:
+                img = cv2_imread(footage.frames[0])
+                vw, vh = int(round(img.shape[1] * cam.view)) // 2 * 2, int(round(img.shape[0] * cam.view)) // 2 * 2
+                model = CameraModel(vw, vh, 65.0, 0.0)
+                if footage.boxes is not None and np.isfinite(footage.boxes[0]).all():
+                    bw, bh = footage.boxes[0][2:]
+                    size = math.sqrt((bw / vw) * (bh / vh))
+            return cam, model or CameraModel(), size
+        assert sc.scene is not None  # noqa: S101 - Scenario.__post_init__ guarantees scene or footage
+        model = CameraModel(self.options.width, self.options.height, 65.0, sc.mount_pitch_deg)
+        renderer = SceneRenderer(sc.scene(), model)
+        start_pose = Pose(down=-sc.altitude)
+        _, truth = renderer.render(start_pose, 0.0)
+        size = None
+        if truth.box is not None:
+            size = math.sqrt((truth.box[2] / model.width) * (truth.box[3] / model.height))
+        return ProceduralCamera(renderer, lambda: _pose(self.vehicle), self.clock, sc.fps), model, size
+
+    def _connect(self) -> None:
+        """Bring the link up against the mock and wait for its first heartbeat and attitude."""
+        assert self.link is not None  # noqa: S101 - set in run()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            if isinstance(self.clock, ManualClock):
+                self.clock.advance(0.05)
+            self.vehicle.update()
+            time.sleep(0.005)
+            st = self.link.state
+            if st.heartbeats > 0 and math.isfinite(st.t_attitude):
+                break
+        else:
+            raise SimError(f"the app's MAVLink link never heard the mock vehicle on {self.vehicle.client_url()}")
+        # Let both ends go quiet, then note how far apart their message counters are.
+        time.sleep(0.2)
+        self.vehicle.pump()
+        stats = self.link.stats
+        self._offsets = (self.vehicle.sent_count - stats.messages_in, stats.messages_out - self.vehicle.received_count)
+
+    def _await_guided(self) -> None:
+        """After the pilot's preflight, let time run until the app has heard GUIDED + armed (next heartbeat)."""
+        assert self.link is not None  # noqa: S101 - set in run()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            st = self.link.state
+            if st.mode == "GUIDED" and st.armed:
+                return
+            if isinstance(self.clock, ManualClock):
+                self.clock.advance(0.05)
+                self.vehicle.update()
+                self._sync()
+            else:
+                self.vehicle.update()
+                time.sleep(0.05)
+        raise SimError("the app never saw the vehicle in GUIDED and armed after preflight")
+
+    def _sync(self, timeout: float = 0.5) -> bool:
+        """Wait until each end has read everything the other sent (stepped mode)."""
+        if self.link is None or self.options.realtime:
+            return True
+        deadline = time.monotonic() + timeout
+        while True:
+            self.vehicle.pump()
+            stats = self.link.stats
+            delivered_in = stats.messages_in + self._offsets[0] >= self.vehicle.sent_count
+            delivered_out = self.vehicle.received_count + self._offsets[1] >= stats.messages_out
+            if delivered_in and delivered_out:
+                return True
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.0003)
+
+    # ------------------------------------------------------------------ events
+    def _now(self) -> float:
+        return self.clock.now()
+
+    def _engage_command(self, camera: _ClockedSource) -> TrackCommand | None:
+        truth = camera.last_truth
+        if truth is None or truth.target.box is None or camera.last_image is None:
+            return None
+        h, w = camera.last_image.shape[:2]
+        x, y, bw, bh = truth.target.box
+        pad = 0.05  # an operator draws a little around the target; within the controller's size deadband
+        x1, y1 = max(0.0, (x - pad * bw) / w), max(0.0, (y - pad * bh) / h)
+        x2, y2 = min(1.0, (x + bw * (1 + pad)) / w), min(1.0, (y + bh * (1 + pad)) / h)
+        return TrackCommand(TrackCommandKind.RECTANGLE, x1, y1, x2, y2, source="zenoh")
+
+    def _apply(self, ev: Event, camera: _ClockedSource, result: SimResult) -> None:
+        assert self.pipeline is not None  # noqa: S101 - set in run()
+        now = self._now()
+        kind = ev.kind
+        accepted: bool | None = None
+        detail = ""
+        if kind == "engage":
+            cmd = self._engage_command(camera)
+            if cmd is None:
+                accepted, detail = False, "no target in view to draw a box around"
+            else:
+                accepted, detail = self.pipeline.engage(cmd)
+        elif kind == "stop":
+            accepted, detail = self.pipeline.engage(TrackCommand(TrackCommandKind.STOP, source="zenoh"))
+        elif kind == "pilot_mode":
+            self.vehicle.pilot_set_mode(str(ev.arg))
+            detail = f"pilot: {ev.arg}"
+        elif kind == "camera_freeze":
+            camera.freeze(now, ev.duration)
+            detail = f"camera frozen {ev.duration:g} s"
+        elif kind == "camera_drop":
+            every = int(ev.arg) if isinstance(ev.arg, int | float) else 2
+            camera.drop(now, ev.duration, every)
+            detail = f"camera keeps 1 of {every} frames for {ev.duration:g} s"
+        elif kind == "link_drop":
+            self.vehicle.set_link_down(True)
+            self._pending.append((now + ev.duration, lambda: self.vehicle.set_link_down(False)))
+            detail = f"link down {ev.duration:g} s"
+        elif kind == "reboot":
+            self.vehicle.reboot()
+            self.vehicle.set_link_down(True)
+            self._pending.append((now + ev.duration, lambda: self.vehicle.set_link_down(False)))
+            detail = f"autopilot reboot, silent {ev.duration:g} s"
+        elif kind == "gcs_spam":
+            self._spam_until = now + ev.duration
+            detail = f"command spam for {ev.duration:g} s"
+        elif kind == "malformed":
+            self._send_malformed(result)
+            detail = f"{len(result.malformed)} malformed commands"
+        else:  # mark
+            detail = str(ev.arg or "")
+        log.info("t=%.2f %s: %s%s", now - result.t_start, kind, detail,
+                 "" if accepted is None else f" (accepted={accepted})")
+        result.events.append(AppliedEvent(now, kind, detail, accepted))
+
+    def _spam(self, camera: _ClockedSource) -> None:
+        assert self.pipeline is not None  # noqa: S101 - set in run()
+        cmd = self._engage_command(camera)
+        for _ in range(5):
+            if cmd is not None:
+                self.pipeline.engage(cmd)
+            self.pipeline.set_value("controller.yaw_kp", 1.5)
+
+    def _send_malformed(self, result: SimResult) -> None:
+        assert self.pipeline is not None  # noqa: S101 - set in run()
+        nan = float("nan")
+        rect, point = TrackCommandKind.RECTANGLE, TrackCommandKind.POINT
+        bad = {
+            "rectangle with NaN": TrackCommand(rect, nan, 0.1, 0.5, 0.5),
+            "rectangle outside 0..1": TrackCommand(rect, 0.2, 0.2, 1.7, 0.6),
+            "rectangle x2 < x1": TrackCommand(rect, 0.6, 0.2, 0.3, 0.5),
+            "empty rectangle": TrackCommand(rect, 0.4, 0.4, 0.4, 0.4),
+            "point outside 0..1": TrackCommand(point, -0.2, 0.5),
+            "point radius 3": TrackCommand(point, 0.5, 0.5, radius=3.0),
+            "point with inf": TrackCommand(point, float("inf"), 0.5),
+        }
+        for what, cmd in bad.items():
+            ok, why = self.pipeline.engage(cmd)
+            result.malformed.append((what, ok, why))
+        for key, value in (("controller.max_yaw_rate", 99.0), ("controller.nonsense", 1), ("safety.min_score", -1),
+                           ("machine.link", "tcp:evil:1"), ("controller.yaw_kp", "fast")):
+            ok, why = self.pipeline.set_value(key, value)
+            result.malformed.append((f"set {key}={value!r}", ok, why))
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> SimResult:
+        sc, opt = self.scenario, self.options
+        self.vehicle.open()
+        camera, model, size = self._make_camera()
+        base = load_config(opt.config_path)
+        cfg = sim_config(base, model, size)
+        tracker, tracker_name, note = build_sim_tracker(opt, camera)
+        log.info("scenario %s: tracker %s%s", sc.name, tracker_name, f" ({note})" if note else "")
+        link_cfg = LinkConfig(url=self.vehicle.client_url("udpout"),
+                              stream_rates={"ATTITUDE": max(20.0, 2 * sc.fps), "GLOBAL_POSITION_INT": 5.0,
+                                            "SYS_STATUS": 1.0})
+        self.link = MavLink(link_cfg, self.clock)
+        records: list[CycleRecord] = []
+        t_wall0 = time.perf_counter()
+        self.link.start()
+        try:
+            self._connect()
+            self.vehicle.pilot_arm_takeoff(sc.altitude, "GUIDED")
+            self._await_guided()
+            self.pipeline = FollowPipeline(cfg, camera, tracker, self.link, self.clock, sinks=[records.append])
+            self.pipeline.attach_link_handlers()
+            camera.open()
+            result = SimResult(sc, tracker_name, note, t_start=self.clock.now(), limits=cfg.controller, camera=model)
+            if opt.realtime:
+                self._run_realtime(camera, result, records)
+            else:
+                self._run_stepped(camera, result, records)
+        finally:
+            if self.pipeline is not None:
+                self.pipeline.stop()
+            self._sync()
+            self.link.stop()
+            self.vehicle.pump()
+            self.vehicle.stop()
+            camera.close()
+        result.t_end = self.clock.now()
+        result.wall_s = time.perf_counter() - t_wall0
+        result.records = records
+        result.truths = dict(camera.truths)
+        result.setpoints = self.vehicle.setpoints
+        result.heartbeats = self.vehicle.heartbeats_sent
+        return result
+
+    def _due_events(self, t_rel: float, done: int) -> list[Event]:
+        events = sorted(self.scenario.events, key=lambda e: e.t)
+        return [e for e in events[done:] if e.t <= t_rel + 1e-9]
+
+    def _tick(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord], done: int) -> int:
+        """Events and pending actions due now; returns the number of scenario events applied so far."""
+        now = self._now()
+        for due in [p for p in self._pending if p[0] <= now + 1e-9]:
+            self._pending.remove(due)
+            due[1]()
+        for ev in self._due_events(now - result.t_start, done):
+            self._apply(ev, camera, result)
+            done += 1
+        if now < self._spam_until:
+            self._spam(camera)
+        return done
+
+    def _hooks(self, camera: _ClockedSource, record: CycleRecord | None, result: SimResult) -> None:
+        snap = self.vehicle.snapshot()
+        result.snapshots.append(snap)
+        if record is None or record.seq is None or camera.last_image is None:
+            return
+        truth = camera.truths.get(record.seq)
+        for hook in self.frame_hooks:
+            hook(camera.last_image, record, truth, snap, self._now() - result.t_start)
+
+    def _run_stepped(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord]) -> None:
+        assert isinstance(self.clock, ManualClock) and self.pipeline is not None  # noqa: S101
+        period = 1.0 / self.scenario.fps
+        ticks = int(round(self.scenario.duration / period))
+        done = 0
+        bar = _progress(ticks, f"sim {self.scenario.name}", self.options.progress)
+        try:
+            for _ in range(ticks):
+                # Events first: the pipeline's engage needs the frame the operator looked at (previous tick).
+                done = self._tick(camera, result, records, done)
+                self.clock.advance(period)
+                self.vehicle.update()
+                if not self._sync():
+                    result.sync_timeouts += 1
+                n_before = len(records)
+                self.pipeline.step()
+                if not self._sync():
+                    result.sync_timeouts += 1
+                self._hooks(camera, records[-1] if len(records) > n_before else None, result)
+                if bar is not None:
+                    bar.update(1)
+                    if records:
+                        bar.set_postfix_str(f"{records[-1].state.value} {records[-1].mode}", refresh=False)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def _run_realtime(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord]) -> None:
+        assert self.pipeline is not None  # noqa: S101
+        self.vehicle.start()
+        self.pipeline.start()
+        done = 0
+        bar = _progress(int(self.scenario.duration * 10), f"sim {self.scenario.name} (real time)",
+                        self.options.progress)
+        seen = 0
+        try:
+            while self._now() - result.t_start < self.scenario.duration:
+                done = self._tick(camera, result, records, done)
+                while seen < len(records):
+                    self._hooks(camera, records[seen], result)
+                    seen += 1
+                time.sleep(0.1)
+                if bar is not None:
+                    bar.update(1)
+        finally:
+            if bar is not None:
+                bar.close()
+
+
+def cv2_imread(path: Path) -> np.ndarray:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise SimError(f"{path}: cannot read image")
+    return img
+
+
+def _progress(total: int, desc: str, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="frame", leave=False, dynamic_ncols=True)
+
+
+def run(scenario: Scenario, options: RunOptions | None = None, frame_hooks: Sequence[FrameHook] = ()) -> SimResult:
+    """Fly `scenario` with the real app against the mock vehicle; see the module docstring."""
+    return ClosedLoop(scenario, options or RunOptions(), frame_hooks).run()
