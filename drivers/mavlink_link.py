@@ -159,6 +159,14 @@ def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, f
     )
 
 
+@dataclass
+class _AckWaiter:
+    """One caller waiting for a COMMAND_ACK: the reader fills `result` and sets `event`."""
+
+    event: threading.Event = field(default_factory=threading.Event)
+    result: int | None = None
+
+
 class MavLink:
     """One MAVLink connection to the autopilot: state in, setpoints out, plus our camera component.
 
@@ -180,7 +188,7 @@ class MavLink:
         self._policy: UnsignedPolicy | None = None
         self._counts = {"in": 0, "out": 0, "bad_data": 0, "handler_errors": 0}
         self._ack_lock = threading.Lock()
-        self._ack_waiters: dict[int, list[Any]] = {}
+        self._ack_waiters: dict[int, list[_AckWaiter]] = {}
         self._last_vehicle_hb = float("-inf")
         self._text_id = 0  # STATUSTEXT chunk group id, 1..65535
         self._vehicle_seen = threading.Event()
@@ -362,11 +370,12 @@ class MavLink:
         """Ask for an ArduCopter mode by name ("GUIDED"); True once ACKed ACCEPTED or seen in a heartbeat.
 
         Waits up to `timeout` real seconds. False on denial or silence (logged). LinkError for unknown names.
+        Never call it from an `on()` handler: the reader thread delivers the ACK it waits for.
         """
         mode = name.upper()
         if mode not in ARDUCOPTER_MODES:
             raise LinkError(f"unknown ArduCopter mode {name!r}; known: {', '.join(sorted(ARDUCOPTER_MODES))}")
-        waiter: list[Any] = [threading.Event(), None]
+        waiter = _AckWaiter()
         with self._ack_lock:
             self._ack_waiters.setdefault(mavlink.MAV_CMD_DO_SET_MODE, []).append(waiter)
         try:
@@ -375,8 +384,8 @@ class MavLink:
             deadline = time.monotonic() + timeout
             while True:
                 remaining = deadline - time.monotonic()
-                if waiter[0].wait(timeout=min(0.05, max(remaining, 0))):
-                    result = waiter[1]
+                if waiter.event.wait(timeout=min(0.05, max(remaining, 0))):
+                    result = waiter.result
                     if result == mavlink.MAV_RESULT_ACCEPTED:
                         logger.info("mode %s accepted", mode)
                         return True
@@ -533,8 +542,8 @@ class MavLink:
         with self._ack_lock:
             waiters = self._ack_waiters.get(int(msg.command), [])
             for w in waiters:
-                w[1] = int(msg.result)
-                w[0].set()
+                w.result = int(msg.result)
+                w.event.set()
 
     def _on_command_long(self, msg: Any) -> None:
         if msg.target_system != self.config.system_id:
