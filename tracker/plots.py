@@ -49,7 +49,7 @@ def success_plot(
         ax.set_title(title)
         ax.grid(True, alpha=0.3)
         if ranked:
-            ax.legend(loc="lower left")
+            ax.legend(loc="upper right")
         out_path = Path(out_path)
         out_path.parent.mkdir(parents=True, exist_ok=True)
         try:
