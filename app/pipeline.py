@@ -141,6 +141,8 @@ class FollowPipeline:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._command_decision: SafetyDecision | None = None
+        self._transitions: list[str] = []  # this step's state changes, from the supervisor's listener
+        self.supervisor.add_listener(lambda old, new, why: self._transitions.append(f"{old.value}->{new.value}: {why}"))
         self._step_lock = threading.Lock()  # one step at a time (stepped use and the thread never overlap)
 
     # ---------------------------------------------------------------- wiring
@@ -243,6 +245,7 @@ class FollowPipeline:
             return self._step()
 
     def _step(self) -> CycleRecord | None:
+        self._transitions.clear()
         frame = self.source.read()
         now = self.clock.now()
         if frame is not None:
@@ -295,7 +298,7 @@ class FollowPipeline:
         self._report_tracking(result)
         record = self._record(now, frame, result, estimate, decision, vehicle, track_ms, notes)
         self._count(now, frame is not None)
-        if frame is None and decision.transition is None and not decision.stop_sent and not notes:
+        if frame is None and record.transition is None and not decision.stop_sent and not notes:
             return None
         for sink in self._sinks:
             try:
@@ -377,7 +380,7 @@ class FollowPipeline:
             reason=decision.reason,
             setpoint=decision.sent,
             stop_sent=decision.stop_sent,
-            transition=decision.transition,
+            transition="; ".join(self._transitions) or None,
             latency=(self.clock.now() - frame.t_capture) if frame is not None else None,
             track_ms=track_ms,
             extra=extra,

@@ -211,7 +211,7 @@ class Telemetry:
                 self._publish("status", json.dumps(self.status_message()))
                 next_status = now + status_period
             if preview_period is not None and now >= next_preview:
-                self._preview()
+                self.publish_preview()
                 next_preview = now + preview_period
             due = next_status if preview_period is None else min(next_status, next_preview)
             self._status_now.wait(max(0.0, min(due - time.monotonic(), 0.5)))
@@ -221,13 +221,19 @@ class Telemetry:
         if pub is not None:
             pub.put(payload)
 
-    def _preview(self) -> None:
+    def has_subscribers(self, name: str) -> bool:
+        """Whether any subscriber matches the `name` publisher ("track", "status", "preview")."""
+        pub = self._pubs.get(name)
+        return bool(pub is not None and pub.matching_status.matching)
+
+    def publish_preview(self) -> bool:
+        """Encode and publish one preview JPEG if anyone subscribes to it; True if one went out."""
         pub = self._pubs.get("preview")
-        if pub is None or not pub.matching_status.matching:
-            return
+        if pub is None or not self.has_subscribers("preview"):
+            return False
         frame = self._frame_provider()
         if frame is None:
-            return
+            return False
         import cv2
 
         img = frame.image
@@ -242,6 +248,8 @@ class Telemetry:
             small = small.copy() if small is img else small
             cv2.rectangle(small, (int(x * s), int(y * s)), (int((x + bw) * s), int((y + bh) * s)), (0, 255, 0), 1)
         ok, jpg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, self._tcfg.preview_quality])
-        if ok:
-            pub.put(jpg.tobytes())
-            self.previews += 1
+        if not ok:
+            return False
+        pub.put(jpg.tobytes())
+        self.previews += 1
+        return True
