@@ -242,6 +242,8 @@ class V4L2Camera:
                                   f"streams from it: `fuser {self.config.path}`) or not support this mode"
                                   f"{_modes_hint(self.config.path)}")
         self._cap = cap
+        with self._cond:  # a frame from before a close() is not news
+            self._newest_taken = True
         self._publish(img)
         self._stop.clear()
         self._thread = threading.Thread(target=self._grab_loop, name="camera-grabber", daemon=True)

@@ -278,3 +278,17 @@ def test_device_that_opens_but_never_streams_backs_off_instead_of_spinning(
         for c in caps:
             c.shutdown.set()
         cam.close()
+
+
+def test_reopen_after_close_gives_fresh_frames(video: Path) -> None:
+    clock = ManualClock(0.0)
+    cam = V4L2Camera(config(), clock, lambda cfg: cv2.VideoCapture(str(video)))
+    cam.open()
+    cam.close()
+    clock.advance(10.0)
+    cam.open()
+    try:
+        f = cam.read(timeout=2.0)
+        assert f is not None and f.t_capture == 10.0  # nothing from the closed session comes back
+    finally:
+        cam.close()
