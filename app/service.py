@@ -126,10 +126,14 @@ class FollowService:
         self._started: list[str] = []
         self._stop = threading.Event()
         self._last_status = ""
+        self._last_frames = 0
 
     # ---------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        """Camera, model, link, pipeline, telemetry; READY=1 at the end. ServiceError names the part that failed."""
+    def start(self, run_pipeline: bool = True) -> None:
+        """Camera, model, link, pipeline, telemetry; READY=1 at the end. ServiceError names the part that failed.
+
+        `run_pipeline=False` leaves the pipeline unthreaded, for a caller that steps it (tests, the harness).
+        """
         from app.pipeline import FollowPipeline
         from drivers.errors import LinkError
         from drivers.frames import FrameSourceError
@@ -166,7 +170,8 @@ class FollowService:
             self.telemetry.start()
             self._started.append("telemetry")
         self._add_recorder()
-        self.pipeline.start()
+        if run_pipeline:
+            self.pipeline.start()
         self._started.append("pipeline")
         self.notifier.ready(f"ready: {self.pipeline.state.value} (camera {cfg.machine.camera}, "
                             f"tracker {getattr(self._tracker, 'name', '?')}, link {cfg.machine.link})")
@@ -193,19 +198,25 @@ class FollowService:
         """Ping the watchdog while frames are processed, until request_stop()."""
         interval = self.notifier.watchdog_interval()
         period = check_every or (min(interval / 2, 1.0) if interval else 1.0)
-        last_frames = -1
         while not self._stop.wait(period):
-            stats = self.pipeline.stats
-            if stats.frames != last_frames:
-                self.notifier.watchdog()
-                last_frames = stats.frames
-            self._status(f"{self.pipeline.state.value}: {self.pipeline.reason} ({stats.fps:.1f} fps)")
+            self.check_health()
+
+    def check_health(self) -> bool:
+        """One watchdog check: WATCHDOG=1 only if the pipeline processed frames since the last check."""
+        stats = self.pipeline.stats
+        alive = stats.frames != self._last_frames
+        if alive:
+            self.notifier.watchdog()
+            self._last_frames = stats.frames
+        self._status(f"{self.pipeline.state.value}: {self.pipeline.reason} ({stats.fps:.1f} fps)"
+                     + ("" if alive else ", no new frames"))
+        return alive
 
     def stop(self) -> None:
         """Stop commanding first (zero setpoint if following), then every thread in reverse order."""
         self.notifier.stopping("stopping: zero setpoint sent, closing")
         if "pipeline" in self._started:
-            self.pipeline.stop(reason="service stopping")
+            self.pipeline.stop(reason="service stopping")  # joins, then the zero setpoint if following
         if "telemetry" in self._started:
             self.telemetry.stop()
         if "link" in self._started:
