@@ -367,8 +367,10 @@ class MavLink:
         self._send(lambda mav: mav.command_long_send(self.config.target_system, tc, command, 0, *p))
 
     def set_mode(self, name: str, timeout: float = 3.0) -> bool:
-        """Ask for an ArduCopter mode by name ("GUIDED"); True once ACKed ACCEPTED or seen in a heartbeat.
+        """Ask for an ArduCopter mode by name ("GUIDED"); True if ACKed ACCEPTED or seen in a heartbeat.
 
+        After an ACCEPTED ACK it also waits (within `timeout`) for the heartbeat that shows the mode, so
+        `state.mode` agrees when it returns; if that heartbeat is late it still returns True (logged).
         Waits up to `timeout` real seconds. False on denial or silence (logged). LinkError for unknown names.
         Never call it from an `on()` handler: the reader thread delivers the ACK it waits for.
         """
@@ -387,7 +389,10 @@ class MavLink:
                 if waiter.event.wait(timeout=min(0.05, max(remaining, 0))):
                     result = waiter.result
                     if result == mavlink.MAV_RESULT_ACCEPTED:
-                        logger.info("mode %s accepted", mode)
+                        if self._wait_mode(mode, deadline):
+                            logger.info("mode %s accepted and confirmed by heartbeat", mode)
+                        else:
+                            logger.warning("mode %s accepted, but no heartbeat showed it within %.1f s", mode, timeout)
                         return True
                     logger.warning("mode %s refused by the autopilot: %s", mode, _result_name(result))
                     return False
@@ -402,6 +407,12 @@ class MavLink:
                 waiters = self._ack_waiters.get(mavlink.MAV_CMD_DO_SET_MODE, [])
                 if waiter in waiters:
                     waiters.remove(waiter)
+
+    def _wait_mode(self, mode: str, deadline: float) -> bool:
+        while self.state.mode != mode:
+            if time.monotonic() >= deadline or self._stop.wait(0.02):
+                return False
+        return True
 
     def request_streams(self) -> None:
         """Ask the autopilot for each `stream_rates` message with MAV_CMD_SET_MESSAGE_INTERVAL."""

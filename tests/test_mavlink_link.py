@@ -235,7 +235,14 @@ def test_set_mode_waits_for_ack(link: MavLink, copter: Peer) -> None:
         assert (cmd.target_system, cmd.target_component) == (1, 1)
         assert cmd.param1 == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and cmd.param2 == GUIDED
         copter.mav.command_ack_send(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
+        copter_heartbeat(copter, GUIDED)  # ArduCopter's next heartbeat shows the new mode
         assert fut.result(timeout=4.0) is True
+        assert link.state.mode == "GUIDED"  # set_mode returned only once the state agreed
+        # an ACK whose heartbeat never comes still counts as accepted (after the timeout)
+        fut = ex.submit(link.set_mode, "LOITER", 0.3)
+        copter.recv("COMMAND_LONG", lambda m: m.command == mavlink.MAV_CMD_DO_SET_MODE and m.param2 == LOITER)
+        copter.mav.command_ack_send(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
+        assert fut.result(timeout=4.0) is True and link.state.mode == "GUIDED"
 
 
 def test_set_mode_refused_or_silent_returns_false(link: MavLink, copter: Peer) -> None:
