@@ -1,0 +1,332 @@
+"""app.recorder on a real flight: FollowPipeline on a GOT-10k-layout clip, MavLink to a pymavlink peer playing
+ArduCopter (GUIDED, armed) over loopback UDP, stepped on a ManualClock."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from app.config import AppConfig, load_config
+from app.logs import read_log
+from app.pipeline import FollowPipeline
+from app.recorder import FlightRecorder, RecorderConfig, RecorderError, config_to_toml, open_recorder
+from drivers.clock import ManualClock
+from drivers.mavlink_link import LinkConfig, MavLink
+from drivers.sources import ImageFolderSource
+from drivers.vehicle import TrackCommand, TrackCommandKind
+from tracker.registry import build_tracker
+
+W, H = 320, 240
+GUIDED = 4
+
+
+def make_clip(folder: Path, frames: int = 60) -> np.ndarray:
+    """A GOT-10k-layout clip: a textured square drifting right over a fixed noise background."""
+    rng = np.random.default_rng(7)
+    background = cv2.GaussianBlur(rng.integers(0, 255, (H, W, 3), dtype=np.uint8), (5, 5), 0)
+    patch = rng.integers(0, 255, (36, 36, 3), dtype=np.uint8)
+    patch[::6] = 255
+    folder.mkdir(parents=True)
+    gt = []
+    for k in range(frames):
+        img = background.copy()
+        x, y = 60 + 2 * k, 90 + int(10 * np.sin(k / 9))
+        img[y : y + 36, x : x + 36] = patch
+        cv2.imwrite(str(folder / f"{k + 1:08d}.png"), img)
+        gt.append((x, y, 36, 36))
+    arr = np.asarray(gt, dtype=float)
+    np.savetxt(folder / "groundtruth.txt", arr, delimiter=",", fmt="%.0f")
+    return arr
+
+
+class CopterPeer:
+    """A pymavlink endpoint playing ArduCopter: HEARTBEAT (GUIDED, armed) and ATTITUDE at 50 Hz real time."""
+
+    def __init__(self, port: int) -> None:
+        self.conn: Any = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                                    source_component=1, dialect="ardupilotmega")
+        self.conn.mav = mavlink.MAVLink(self.conn, srcSystem=1, srcComponent=1)
+        self.setpoints: list[Any] = []
+        self.mode = GUIDED
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.conn.close()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                         flags, self.mode, mavlink.MAV_STATE_ACTIVE)
+            t = time.monotonic() - t0
+            self.conn.mav.attitude_send(int(t * 1000), 0.01, -0.02, 0.1 * t, 0.0, 0.0, 0.1)
+            while (msg := self.conn.recv_match(blocking=False)) is not None:
+                if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                    self.setpoints.append(msg)
+            self._stop.wait(0.02)
+
+
+@dataclass
+class RecordedFlight:
+    path: Path
+    clip: Path
+    gt: np.ndarray
+    records: list[Any]
+    peer_setpoints: int
+    recorder: FlightRecorder
+
+
+def record_flight(tmp: Path, *, frames: int = 60, tracker: str = "kcf", frame_format: str = "png",
+                  engage_after: int = 3, recorder_config: RecorderConfig | None = None,
+                  config: AppConfig | None = None) -> RecordedFlight:
+    clip = tmp / "clip"
+    gt = make_clip(clip, frames)
+    clock = ManualClock(100.0)
+    base = config or load_config(None)
+    cfg = replace(base, machine=replace(base.machine, record_dir=str(tmp / "flights")),
+                  telemetry=replace(base.telemetry, enabled=False))
+    link = MavLink(LinkConfig(url="udpin:127.0.0.1:0", stream_rates={}), clock)
+    link.start()
+    addr = link.local_address
+    assert addr is not None
+    peer = CopterPeer(addr[1])
+    peer.start()
+    try:
+        deadline = time.monotonic() + 10
+        while not (link.state.mode == "GUIDED" and link.state.armed):
+            assert time.monotonic() < deadline, "the link never saw the peer's GUIDED heartbeat"
+            time.sleep(0.01)
+        rc = recorder_config or RecorderConfig(frame_format=frame_format)
+        rec = FlightRecorder(cfg.machine.record_dir, cfg, clock, rc, name="flight")
+        rec.start()
+        source, trk, lk = rec.instrument(ImageFolderSource(clip, clock, fps=30), build_tracker(tracker), link)
+        pipeline = FollowPipeline(cfg, source, trk, lk, clock, sinks=[rec])
+        rec.attach_link(link)
+        rec.follow_config(pipeline)
+        source.open()
+        records = []
+        for k in range(frames):
+            if k == engage_after:
+                x, y, w, h = gt[k]  # the frame this step reads (seq k + 1)
+                ok, why = pipeline.engage(TrackCommand(TrackCommandKind.RECTANGLE, x / W, y / H, (x + w) / W,
+                                                       (y + h) / H, source="zenoh"))
+                assert ok, why
+            record = pipeline.step()
+            if record is not None:
+                records.append(record)
+            clock.advance(1 / 30)
+            time.sleep(0.002)  # let the peer's heartbeats reach the link
+        pipeline.stop(reason="end of test flight")
+        source.close()
+        rec.stop()
+        time.sleep(0.1)
+    finally:
+        peer.stop()
+        link.stop()
+    assert rec.path is not None
+    return RecordedFlight(rec.path, clip, gt, records, len(peer.setpoints), rec)
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> RecordedFlight:
+    return record_flight(tmp_path_factory.mktemp("rec"))
+
+
+def _jsonl(path: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_flight_folder_has_every_piece(flight: RecordedFlight) -> None:
+    names = {p.name for p in flight.path.iterdir()}
+    assert names == {"meta.json", "config.toml", "frames.pngs", "frames.csv", "steps.jsonl", "cycles.jsonl",
+                     "events.jsonl", "link.tlog"}
+    meta = json.loads((flight.path / "meta.json").read_text())
+    assert meta["format"] == "tu3-flight" and meta["frame_format"] == "png"
+    # The recorded config loads and is the config the pipeline ran with.
+    cfg = load_config(flight.path / "config.toml")
+    assert cfg.machine.record_dir == str(flight.path.parent)
+    assert cfg.controller == load_config(None).controller
+    assert flight.recorder.dropped == {"frames": 0, "records": 0}
+
+
+def test_frames_are_recorded_losslessly_with_their_times(flight: RecordedFlight) -> None:
+    rows = (flight.path / "frames.csv").read_text().splitlines()[1:]
+    assert len(rows) == 60
+    data = (flight.path / "frames.pngs").read_bytes()
+    for row in rows[::13]:
+        index, seq, t_capture, _t_read, offset, length = row.split(",")
+        img = cv2.imdecode(np.frombuffer(data[int(offset) : int(offset) + int(length)], np.uint8), cv2.IMREAD_COLOR)
+        original = cv2.imread(str(flight.clip / f"{int(seq):08d}.png"))
+        assert np.array_equal(img, original)
+        assert float(t_capture) == pytest.approx(100.0 + (int(seq) - 1) / 30)
+
+
+def test_steps_hold_every_setpoint_the_peer_received(flight: RecordedFlight) -> None:
+    steps = _jsonl(flight.path / "steps.jsonl")
+    assert [s["i"] for s in steps] == list(range(len(steps)))
+    sent = [sp for s in steps for sp in s.get("sent", [])]
+    velocity = [sp for sp in sent if sp["type"] == "VelocityYawRate"]
+    stops = [sp for sp in sent if sp["type"] == "stop"]
+    assert len(velocity) >= 10 and len(stops) >= 1
+    # Each send is a real SET_POSITION_TARGET_LOCAL_NED on the wire (stop = explicit zero).
+    assert flight.peer_setpoints == len(velocity) + len(stops)
+    inits = [s for s in steps if "init" in s]
+    assert len(inits) == 1 and inits[0]["seq"] == 4  # engaged before the 4th step, which read seq 4
+    assert inits[0]["init"] == pytest.approx(list(flight.gt[3]))
+    assert all("states" in s for s in steps[:1])  # the first state read is stored in full
+    cycles = _jsonl(flight.path / "cycles.jsonl")
+    assert len(cycles) == len(flight.records)
+    assert [c["seq"] for c in cycles] == [r.seq for r in flight.records]
+    assert [c["setpoint"] for c in cycles] == [r.to_dict()["setpoint"] for r in flight.records]
+
+
+def test_events_and_tlog(flight: RecordedFlight) -> None:
+    events = _jsonl(flight.path / "events.jsonl")
+    kinds = [e["kind"] for e in events]
+    assert "transition" in kinds and kinds[0] == "recorder" and events[-1]["text"].startswith("stopped")
+    assert any(e["kind"] == "transition" and e["text"].startswith("IDLE->ENGAGED") for e in events)
+    # The tlog is a standard one: app.logs reads the autopilot's mode from it.
+    timeline = read_log(flight.path / "link.tlog")
+    assert [m.mode for m in timeline.modes] == ["GUIDED"]
+    assert timeline.arming[0].armed and timeline.attitude
+
+
+def test_config_to_toml_round_trips_every_key(tmp_path: Path) -> None:
+    cfg = load_config(None).with_value("controller.yaw_kp", 0.75)
+    path = tmp_path / "c.toml"
+    path.write_text(config_to_toml(cfg))
+    again = load_config(path)
+    assert replace(again, source="") == replace(cfg, source="")
+
+
+def test_full_disk_stops_frames_with_a_warning_but_not_the_follow(tmp_path: Path) -> None:
+    rc = RecorderConfig(frame_format="jpeg", min_free_mb=1e12)  # "the disk is full" from the first check
+    f = record_flight(tmp_path, frames=40, recorder_config=rc)
+    events = _jsonl(f.path / "events.jsonl")
+    assert any("frames no longer recorded" in e["text"] for e in events)
+    assert not f.recorder.frames_enabled
+    assert f.peer_setpoints >= 10  # following went on
+    assert len((f.path / "frames.csv").read_text().splitlines()) - 1 < 40
+
+
+def test_a_failing_disk_stops_recording_and_following_continues(tmp_path: Path) -> None:
+    clock = ManualClock(0.0)
+    cfg = load_config(None)
+    rec = FlightRecorder(tmp_path / "flights", cfg, clock, RecorderConfig(frame_format="jpeg"))
+    rec.start()
+
+    class Broken:
+        def write(self, data: Any) -> None:
+            raise OSError(28, "No space left on device")
+
+        def flush(self) -> None:
+            pass
+
+        def fileno(self) -> int:
+            raise OSError(28, "No space left on device")
+
+        def close(self) -> None:
+            pass
+
+    rec._files["steps.jsonl"] = Broken()
+    from drivers.frames import Frame
+
+    for k in range(5):
+        rec.on_read(Frame(np.zeros((8, 8, 3), np.uint8), float(k), k + 1))  # never raises
+        clock.advance(0.1)
+    deadline = time.monotonic() + 5
+    while rec.recording and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not rec.recording
+    rec.on_read(None)  # still harmless
+    rec.stop()
+
+
+def test_rotation_keeps_the_newest_flights(tmp_path: Path) -> None:
+    root = tmp_path / "flights"
+    clock = ManualClock(0.0)
+    cfg = load_config(None)
+    made = []
+    for k in range(4):
+        rec = FlightRecorder(root, cfg, clock, RecorderConfig(max_flights=2), name=f"2026010{k}-000000")
+        made.append(rec.start().name)
+        rec.stop()
+    assert sorted(p.name for p in root.iterdir()) == made[-2:]
+
+
+def test_bad_settings_and_unwritable_root_are_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(RecorderError, match="jpeg_quality"):
+        RecorderConfig(jpeg_quality=0)
+    with pytest.raises(RecorderError, match="frame_format"):
+        RecorderConfig(frame_format="gif")
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.raises(RecorderError, match="record dir"):
+        FlightRecorder(blocker / "flights", load_config(None), ManualClock()).start()
+
+
+def test_open_recorder_wraps_a_built_pipeline(tmp_path: Path) -> None:
+    """What app.service calls: the pipeline's parts are wrapped in place and the sink records."""
+    from drivers.frames import Frame
+    from drivers.vehicle import VehicleState
+    from tracker.base import NullTracker
+
+    class Source:
+        def __init__(self) -> None:
+            self.n = 0
+
+        def open(self) -> None: ...
+
+        def close(self) -> None: ...
+
+        @property
+        def stats(self) -> Any:
+            return None
+
+        def read(self) -> Frame:
+            self.n += 1
+            return Frame(np.zeros((H, W, 3), np.uint8), clock.now(), self.n)
+
+    class Link:
+        state = VehicleState(mode="GUIDED", armed=True, t_heartbeat=0.0, t_attitude=0.0)
+
+        def send_setpoint(self, sp: Any) -> None: ...
+
+        def send_stop(self) -> None: ...
+
+        def statustext(self, text: str) -> None: ...
+
+        def set_tracking_status(self, active: bool, box: Any) -> None: ...
+
+    clock = ManualClock(0.0)
+    cfg = load_config(None)
+    cfg = replace(cfg, machine=replace(cfg.machine, record_dir=str(tmp_path / "rec")))
+    pipeline = FollowPipeline(cfg, Source(), NullTracker(), Link(), clock)
+    rec = open_recorder(cfg, pipeline)
+    assert rec is not None
+    pipeline.add_sink(rec)
+    for _ in range(3):
+        pipeline.step()
+        clock.advance(0.1)
+    rec.stop()
+    assert rec.path is not None
+    steps = _jsonl(rec.path / "steps.jsonl")
+    assert [s["seq"] for s in steps] == [1, 2, 3]
+    assert len(_jsonl(rec.path / "cycles.jsonl")) == 3
