@@ -65,7 +65,7 @@ class NotifySocket:
 
 
 def make_video(path: Path, frames: int = 40) -> Path:
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (320, 240))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (320, 240))
     assert writer.isOpened(), "OpenCV cannot write MJPG AVI here"
     for i in range(frames):
         img = np.full((240, 320, 3), 60, np.uint8)
