@@ -117,7 +117,9 @@ class LinkConfig:
 @dataclass(frozen=True, slots=True)
 class LinkStats:
     """Counters since start(). `signing_rejected` counts every message dropped by the signing policy,
-    `bad_signatures` those that carried a wrong/stale signature; `unsigned_rejected` is the difference."""
+    `bad_signatures` those that carried a wrong/stale signature; `unsigned_rejected` is the difference.
+    `bad_data` counts bytes pymavlink could not turn into a message (CRC errors, line noise, and also
+    the messages signing dropped). `bad_commands` counts camera commands answered with a failure."""
 
     messages_in: int = 0
     messages_out: int = 0
