@@ -15,6 +15,8 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pymavlink import mavutil, quaternion
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -457,3 +459,16 @@ def test_serial_link_over_a_pty() -> None:
     finally:
         os.close(master)
         os.close(slave)
+
+
+finite = st.floats(-20.0, 20.0, allow_nan=False, width=32)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(vx=finite, vy=finite, vz=finite, yaw_rate=finite)
+def test_any_finite_velocity_setpoint_arrives_exactly(link: MavLink, copter: Peer, vx: float, vy: float, vz: float,
+                                                      yaw_rate: float) -> None:
+    link.send_setpoint(VelocityYawRate(vx, vy, vz, yaw_rate))
+    m = copter.recv("SET_POSITION_TARGET_LOCAL_NED")
+    assert (m.vx, m.vy, m.vz, m.yaw_rate) == (vx, vy, vz, yaw_rate)  # float32 in, float32 out
+    assert m.type_mask == 0x5C7 and m.coordinate_frame == 9
