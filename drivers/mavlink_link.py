@@ -292,7 +292,11 @@ class MavLink:
         return unsubscribe
 
     def set_track_handler(self, fn: TrackHandler | None) -> None:
-        """Who answers TRACK_RECTANGLE / TRACK_POINT / STOP_TRACKING: fn(cmd) -> (accepted, reason)."""
+        """Who answers TRACK_RECTANGLE / TRACK_POINT / STOP_TRACKING: fn(cmd) -> (accepted, reason).
+
+        It runs on the reader thread and its answer becomes the COMMAND_ACK, so it must decide quickly
+        (check and queue the work; do not init a tracker in it). Only valid commands reach it.
+        """
         self.camera.set_track_handler(fn)
 
     def set_tracking_status(self, active: bool, box_norm: tuple[float, float, float, float] | None) -> None:
