@@ -5,7 +5,7 @@ KCF, CSRT, MIL and Nano come from ``cv2.Tracker*_create``; MOSSE and MedianFlow 
 
 Conventions shared by all peers:
 - a new OpenCV tracker object is built at every `init()` (OpenCV trackers do not support re-init);
-- the init box is clipped to the frame and rounded to whole pixels (OpenCV's modern API takes cv::Rect);
+- the init box is clipped to the frame and truncated to whole pixels (OpenCV's modern API takes cv::Rect);
 - when OpenCV reports failure the peer keeps its last box with ``present=False`` and score 0;
 - score is ``getTrackingScore()`` for Nano (clipped to [0, 1]) and 1.0 on success for the others.
 """
@@ -55,15 +55,20 @@ def _find_factory(name: str) -> Callable[[], Any]:
 
 
 def _to_cv_rect(box: Box, frame: np.ndarray) -> tuple[int, int, int, int]:
-    """Clip a float box to the frame and round it to a cv::Rect with at least 1x1 pixels."""
+    """Clip a float box to the frame and truncate it to a cv::Rect of at least 1x1 pixels.
+
+    Truncation (``int()`` of each of x, y, w, h) is what OpenCV's own samples and the reference peer
+    figures in ``../shared/data/sot/PEERS.md`` use; NanoTrack in particular is sensitive to a one-pixel
+    change of the init box on some clips, so the convention matters for reproducing those figures.
+    """
     H, W = frame.shape[:2]
     x, y, w, h = box
     x0, y0 = max(0.0, x), max(0.0, y)
     x1, y1 = min(float(W), x + w), min(float(H), y + h)
-    ix, iy = int(math.floor(x0)), int(math.floor(y0))
-    iw = max(1, int(round(x1 - ix)))
-    ih = max(1, int(round(y1 - iy)))
-    return (ix, iy, min(iw, W - ix), min(ih, H - iy))
+    ix, iy = int(x0), int(y0)
+    iw = max(1, min(int(x1 - x0), W - ix))
+    ih = max(1, min(int(y1 - y0), H - iy))
+    return (ix, iy, iw, ih)
 
 
 class OpenCVTracker:
