@@ -1,17 +1,15 @@
 """Per-stage timing of trackers on real frames at 1 and 2 threads: ``tu3-follow bench``.
 
-Stages reported (milliseconds, median and 90th percentile):
-
-- ``decode``: ``cv2.imread`` of each frame (once, shared by all trackers);
-- whatever the tracker puts in ``last_timings`` after each ``update()`` (BOBBY2: crop, preprocess,
-  inference, postprocess, buffer); ``dropped`` is a 0/1 flag there and is reported as a share;
-- ``update``: the whole ``update()`` call, for every tracker;
-- any ``extra_stages`` the caller passes (the app passes its smoother as ``smoothing``): each is called
-  with the TrackResult and the frame's capture time after every update, and timed.
+Reports milliseconds per stage as median and 90th percentile. The stages are: decode (cv2.imread of each
+frame, once, shared by all trackers); whatever the tracker puts in ``last_timings`` after each update
+(BOBBY2: crop, preprocess, inference, postprocess, buffer; its 0/1 "dropped" flag is reported as a
+share); update (the whole update() call, for every tracker); and any ``extra_stages`` the caller passes
+(the app passes its smoother as "smoothing"), each called with the TrackResult and the frame's capture
+time after every update, and timed.
 
 Every tracker runs in the same process on the same decoded frames, interleaved clip by clip, so ratios
-between trackers are fair even while the machine's load drifts. Nothing here asserts a time: benchmarks
-are not tests.
+between trackers (against the first one listed) stay fair while the machine's load drifts. Nothing here
+asserts a time: benchmarks are not tests.
 """
 
 from __future__ import annotations
