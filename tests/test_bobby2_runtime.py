@@ -401,3 +401,18 @@ def test_build_bobby2_honours_a_model_in_params(toy_dir):
     assert t.name == "bobby2" and t.params.xi == 3 and t.track_path == toy_dir / "toy_map.track.onnx"
     with pytest.raises(TrackerUnavailable, match="unknown BOBBY2 variant"):
         build_bobby2("bobby9", params=Bobby2Params(model=toy_dir / "toy_map"))
+
+
+def test_drop_after_refresh_amortises_the_exemplar_run(toy_dir):
+    t = make(toy_dir, xi=3, drop_after_refresh=True)
+    c = (300.0, 200.0)
+    t.init(scene(c), box_of(c))
+    refreshed, dropped = [], []
+    for _ in range(12):
+        before = t.buffer.refresh_count
+        t.update(scene(c))
+        refreshed.append(t.buffer.refresh_count > before)
+        dropped.append(t.last_timings.get("dropped", 0.0) == 1.0)
+    # tracked frames count towards xi: refresh on tracked frames 3, 6, 9, ... each followed by a drop
+    assert [k for k, r in enumerate(refreshed, 1) if r] == [3, 7, 11]
+    assert [k for k, d in enumerate(dropped, 1) if d] == [4, 8, 12]

@@ -45,6 +45,9 @@ class Bobby2Params:
     """Drop every η-th frame (return the constant-velocity prediction); None or 0 = off; η >= 2."""
     drop_budget_ms: float | None = None
     """Adaptive dropping: when the previous tracked frame took longer than this, drop the next one. None = off."""
+    drop_after_refresh: bool = False
+    """Drop the frame after a buffer refresh, so the exemplar graph's extra run costs no time on
+    average (the paper's trick: one forward pass per frame)."""
     max_consecutive_drops: int = 1
     """Never drop more than this many frames in a row (the prediction drifts; the network must look again)."""
 

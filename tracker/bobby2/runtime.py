@@ -172,6 +172,7 @@ class Bobby2Tracker:
         self._last_tracked_center = center
         self._lost = 0
         self._drops_in_row = 0
+        self._refreshed = False
         self._last_track_seconds = 0.0
         self._score = 1.0
         self._present = True
@@ -232,6 +233,7 @@ class Bobby2Tracker:
         if self._should_drop():
             return self._drop(frame)
         self._drops_in_row = 0
+        self._refreshed = False
         return self._track_frame(frame)
 
     # -------------------------------------------------------------- dropping
@@ -242,6 +244,8 @@ class Bobby2Tracker:
         eta = p.drop_interval
         if eta and self._frame % eta == 0:
             return True
+        if p.drop_after_refresh and self._refreshed:
+            return True
         return p.drop_budget_ms is not None and self._last_track_seconds * 1000.0 > p.drop_budget_ms
 
     def _drop(self, frame: np.ndarray) -> TrackResult:
@@ -250,6 +254,7 @@ class Bobby2Tracker:
         vx, vy = self._velocity
         self._center = (min(max(self._center[0] + vx, 0.0), float(W)), min(max(self._center[1] + vy, 0.0), float(H)))
         self._drops_in_row += 1
+        self._refreshed = False
         self.last_timings = {"crop": 0.0, "preprocess": 0.0, "inference": 0.0, "postprocess": self._timer() - t0, "buffer": 0.0, "dropped": 1.0}
         return TrackResult(self._reported_box(W, H), self._score, self._present)
 
@@ -313,6 +318,7 @@ class Bobby2Tracker:
         self.buffer.tick()
         if present and self.buffer.refresh_due() and obj >= p.refresh_obj_threshold and prop.peak >= p.refresh_peak_threshold:
             self.buffer.push(self.exemplar_features(frame, self._box()))
+            self._refreshed = True
         t5 = self._timer()
         self._last_track_seconds = t5 - t0
         self.last_timings = {
