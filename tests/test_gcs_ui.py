@@ -189,8 +189,8 @@ class ScriptedVehicle:
                 status = {"state": state, "reason": reason, "mode": "GUIDED", "armed": True, "link_age": 0.2,
                           "fps": 1.0 / self.period}
                 self._status.put(json.dumps(status))
-            if _matching(self.preview):  # encode only while someone watches
-                self.preview.put(self._render(box))
+            if _matching(self.preview):  # encode only while someone watches; the seq pairs it with its track
+                self.preview.put(self._render(box), attachment=json.dumps({"seq": self.k}))
                 self.previews_sent += 1
 
 
@@ -484,12 +484,14 @@ def _drag(page: Any, box: tuple[float, float, float, float], margin: float = 15)
 
 
 OVERLAY_PROBE = """() => {
-  const s = tu3.state, c = document.getElementById('view');
-  if (!s || !s.track || !s.track.box) return null;
-  const [x, y, w] = s.track.box, [fw, fh] = s.frame_size;
-  const px = Math.round((x + w / 2) * c.width / fw), py = Math.round(y * c.height / fh);
-  const d = c.getContext('2d').getImageData(px, py, 1, 1).data;
-  return {box: s.track.box, state: s.state, rgb: [d[0], d[1], d[2]]};
+  const s = tu3.state, t = tu3.pictureTrack, c = document.getElementById('view');
+  if (!s || !t || !t.box) return null;
+  const [x, y, w, h] = t.box, [fw, fh] = s.frame_size, g = c.getContext('2d');
+  const px = (u) => Math.round(u * c.width / fw), py = (v) => Math.round(v * c.height / fh);
+  const edge = g.getImageData(px(x + w / 2), py(y), 1, 1).data;
+  const inside = g.getImageData(px(x + w / 2), py(y + h * 0.7), 1, 1).data;
+  return {box: t.box, seq: t.seq, state: s.state, edge: [edge[0], edge[1], edge[2]],
+          inside: [inside[0], inside[1], inside[2]]};
 }"""
 
 
@@ -538,9 +540,15 @@ def test_browser_watch_draw_follow_and_stop(vehicle: ScriptedVehicle, ui: GcsUi,
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and (len(seen) < 2 or abs(seen[-1][0] - seen[0][0]) < 40):
         probe = page.evaluate(OVERLAY_PROBE)
-        assert probe and probe["state"] == "ENGAGED"
-        r, g, b = probe["rgb"]
+        if probe is None:  # the first pictures after the engage were taken before it
+            time.sleep(0.1)
+            continue
+        assert probe["state"] == "ENGAGED"
+        r, g, b = probe["edge"]
         assert g > 180 and r < 150 and b < 150, probe  # #5ee36a on the box's top edge
+        r, g, b = probe["inside"]
+        assert r > 150 and g < 90 and b < 90, probe  # inside the box: the red target of that picture
+        assert probe["box"] == pytest.approx(list(vehicle.target_box(probe["seq"])))  # the box of that frame
         seen.append(tuple(probe["box"]))
         time.sleep(0.25)
     assert abs(seen[-1][0] - seen[0][0]) >= 40, seen
@@ -616,3 +624,164 @@ def test_cli_rejects_a_bad_vehicle_id() -> None:
     from app.cli import main
 
     assert main(["gcs", "ui", "--vehicle", "a/b", "--token", TOKEN]) == 2
+
+
+# ------------------------------------------------------------------------------ the real harness vehicle
+
+
+class HarnessVehicle:
+    """The real vehicle side in real time: sim_harness's mock ArduCopter over loopback MAVLink, its
+    procedural camera (rendered from the mock's pose), FollowPipeline and app.telemetry over zenoh.
+    The tracker reports the scene's ground truth, so the test is about the view, not tracker quality.
+    """
+
+    def __init__(self, vehicle: str, port: int) -> None:
+        from app.config import AppConfig
+        from app.pipeline import FollowPipeline
+        from app.telemetry import Telemetry
+        from drivers.clock import MonotonicClock
+        from drivers.mavlink_link import LinkConfig, MavLink
+        from sim_harness.cameras import ProceduralCamera
+        from sim_harness.mock_vehicle import MockVehicle, MockVehicleConfig
+        from sim_harness.scene import CameraModel, Pose, SceneRenderer, default_scene
+        from tracker.base import TrackResult, check_box, check_frame
+
+        self.vehicle, self.port = vehicle, port
+        clock = MonotonicClock()
+        self.mock = MockVehicle(MockVehicleConfig(), clock)
+        self.mock.open()
+
+        def pose() -> Any:
+            b = self.mock.snapshot().body
+            return Pose(b.north, b.east, b.down, b.roll, b.pitch, b.yaw)
+
+        model = CameraModel(FRAME_W, FRAME_H, 65.0, -10.0)
+        self.camera = ProceduralCamera(SceneRenderer(default_scene(), model), pose, clock, 15.0)
+        camera = self.camera
+
+        class Oracle:
+            name = "oracle"
+
+            def __init__(self) -> None:
+                self.box: Any = None
+
+            def init(self, frame: np.ndarray, box: Any) -> None:
+                check_frame(frame)
+                self.box = check_box(box, frame)
+
+            def update(self, frame: np.ndarray) -> Any:
+                truth = camera.last_truth
+                if truth is not None and truth.target.present and truth.target.box is not None:
+                    self.box = truth.target.box
+                    return TrackResult(self.box, 0.93, True)
+                return TrackResult(self.box or (0.0, 0.0, 1.0, 1.0), 0.0, False)
+
+        cfg = AppConfig()
+        for key, value in (("machine.zenoh", {"listen": [f"tcp/127.0.0.1:{port}"]}), ("machine.vehicle_id", vehicle),
+                           ("machine.camera_width", FRAME_W), ("machine.camera_height", FRAME_H),
+                           ("smoother.hfov_deg", 65.0), ("controller.camera_pitch_deg", -10.0),
+                           ("telemetry.preview_hz", 10.0), ("telemetry.preview_width", FRAME_W),
+                           ("telemetry.command_token", TOKEN)):
+            cfg = cfg.with_value(key, value)
+        self.link = MavLink(LinkConfig(url=self.mock.client_url("udpout"),
+                                       stream_rates={"ATTITUDE": 30.0, "GLOBAL_POSITION_INT": 5.0}), clock)
+        self.pipeline = FollowPipeline(cfg, self.camera, Oracle(), self.link, clock)
+        self.telemetry = Telemetry(cfg, self.pipeline, lambda: self.pipeline.latest_frame,
+                                   lambda: self.pipeline.stats)
+
+    def start(self) -> None:
+        self.link.start()
+        self.mock.start()
+        wait_until(lambda: self.link.state.heartbeats > 0 and math.isfinite(self.link.state.t_attitude),
+                   "the app's link hears the mock vehicle")
+        self.mock.pilot_arm_takeoff(5.0, "GUIDED")
+        self.pipeline.attach_link_handlers()
+        self.camera.open()
+        self.pipeline.add_sink(self.telemetry.sink)
+        self.telemetry.start()
+        self.pipeline.start()
+
+    def stop(self) -> None:
+        self.pipeline.stop()
+        self.telemetry.stop()
+        self.link.stop()
+        self.mock.stop()
+        self.camera.close()
+
+
+@pytest.fixture
+def harness() -> Iterator[HarnessVehicle]:
+    try:
+        rig = HarnessVehicle("tu3-sim", free_port())
+    except ImportError as exc:
+        pytest.skip(f"the sim harness / flight app is not complete here: {exc}")
+    rig.start()
+    try:
+        yield rig
+    finally:
+        rig.stop()
+
+
+def test_browser_against_the_harness_vehicle(harness: HarnessVehicle, browser: Any) -> None:
+    """Issue 9's "Done when" against the real app: mock ArduCopter + FollowPipeline + app.telemetry."""
+    from app.records import SafetyState
+
+    ARTEFACTS.mkdir(parents=True, exist_ok=True)
+    zc = ZenohConfig(mode="peer", listen=(), connect=(f"tcp/127.0.0.1:{harness.port}",))
+    session = open_session(zenoh_config(zc), "the test's ground station")
+    config = UiConfig(vehicle=harness.vehicle, port=0, token=TOKEN)
+    ui = GcsUi(config, VehicleWatch(session, harness.vehicle))
+    ui.start()
+    try:
+        assert harness.telemetry.previews == 0  # nobody watching: no JPEG encoded on the vehicle
+        page = browser.new_page(viewport={"width": 1100, "height": 620}, bypass_csp=True)
+        page.goto(ui.url)
+        page.wait_for_function("tu3.frames >= 5 && tu3.state && tu3.state.alive && tu3.state.frame_size",
+                               timeout=30000)
+        assert harness.telemetry.previews >= 5
+        assert page.evaluate("tu3.state.frame_size") == [FRAME_W, FRAME_H]
+        page.fill("#token", TOKEN)
+        page.click("#unlock")
+        page.wait_for_function("tu3.unlocked", timeout=10000)
+
+        def truth_on_screen() -> Any:  # what the operator sees: the scene's truth for the picture shown
+            truth = harness.camera.truths.get(page.evaluate("tu3.pictureTrack && tu3.pictureTrack.seq"))
+            return truth if truth is not None and truth.target.box is not None else None
+
+        truth = wait_until(truth_on_screen, "a picture with the target in view")
+        n_setpoints = len(harness.mock.setpoints)
+        _drag(page, truth.target.box, margin=8)
+        page.wait_for_function("document.getElementById('message').textContent.includes('follow accepted')",
+                               timeout=10000)
+        wait_until(lambda: harness.pipeline.state in (SafetyState.ENGAGED, SafetyState.COASTING),
+                   "the pipeline follows")
+        page.wait_for_function("['ENGAGED', 'COASTING'].includes(tu3.state.state) && tu3.state.track.box",
+                               timeout=10000)
+        # the vehicle is being commanded, and the page's box is the one the tracker reported for that frame
+        wait_until(lambda: len(harness.mock.setpoints) > n_setpoints + 10, "setpoints reach the mock vehicle")
+        boxes = []
+        for _ in range(8):
+            track = page.evaluate("tu3.state.track")
+            truth = harness.camera.truths.get(track["seq"])
+            if truth is not None and truth.target.box is not None:
+                assert track["box"] == pytest.approx(list(truth.target.box), abs=1e-6)
+                boxes.append(tuple(track["box"]))
+            time.sleep(0.3)
+        assert len(boxes) >= 4 and len(set(boxes)) >= 2, boxes  # it moves with the target
+        shot = ARTEFACTS / "gcs_ui_harness_engaged.png"
+        page.screenshot(path=str(shot))
+        print(f"screenshot: {shot}")
+
+        page.click("#stop")
+        page.wait_for_function("tu3.state.state === 'IDLE'", timeout=10000)
+        assert harness.pipeline.state is SafetyState.IDLE
+        page.wait_for_function("document.getElementById('last-stop').textContent.includes('stop from zenoh')",
+                               timeout=10000)
+        shot = ARTEFACTS / "gcs_ui_harness_stopped.png"
+        page.screenshot(path=str(shot))
+        print(f"screenshot: {shot}")
+        page.close()
+        wait_until(lambda: not ui.watch.snapshot().preview_subscribed, "the preview unsubscribed after the page left")
+    finally:
+        ui.stop()
+        session.close()

@@ -21,6 +21,7 @@ import math
 import re
 import secrets
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,8 @@ log = logging.getLogger(__name__)
 
 #: A vehicle id is one zenoh key chunk: no '/', no wildcards, no '$', '?' or '#'.
 VEHICLE_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+#: Track messages kept by frame seq, to pair a preview JPEG with the box of the same frame.
+TRACK_HISTORY = 90
 #: States in which the vehicle is following (commanding motion or coasting on the prediction).
 FOLLOWING_STATES = frozenset({"ENGAGED", "COASTING"})
 
@@ -182,11 +185,26 @@ class _Latest:
     state: str | None = None
     last_stop: str | None = None
     preview: bytes | None = None
+    preview_track: TrackInfo | None = None  # the track of the frame the preview shows (best known)
     preview_seq: int = 0
     preview_at: float | None = None
     preview_interval: float | None = None
     bad_messages: int = 0
     viewers: dict[str, float] = field(default_factory=dict)
+    tracks: OrderedDict[int, TrackInfo] = field(default_factory=OrderedDict)
+
+
+def _attached_seq(sample: zenoh.Sample) -> int | None:
+    """The frame seq a vehicle may attach to a preview sample (JSON {"seq": n}); None when absent."""
+    attachment = sample.attachment
+    if attachment is None:
+        return None
+    try:
+        meta = json.loads(attachment.to_bytes())
+    except (ValueError, UnicodeDecodeError):
+        return None
+    seq = meta.get("seq") if isinstance(meta, dict) else None
+    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
 
 
 class VehicleWatch:
@@ -304,6 +322,10 @@ class VehicleWatch:
             self._heard(now)
             self._latest.track = info
             self._latest.track_at = now
+            if info.seq is not None:
+                self._latest.tracks[info.seq] = info
+                while len(self._latest.tracks) > TRACK_HISTORY:
+                    self._latest.tracks.popitem(last=False)
             self._note_state(info.state, info.reason)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
@@ -326,10 +348,15 @@ class VehicleWatch:
             with self._lock:
                 self._latest.bad_messages += 1
             return
+        frame_seq = _attached_seq(sample)
         now = self._clock.now()
         with self._new_frame:
             s = self._latest
             self._heard(now)
+            # The box drawn over this picture must be this frame's: by the seq the vehicle attached, else
+            # the newest track received before the JPEG (the vehicle encodes its newest frame).
+            known = s.tracks.get(frame_seq) if frame_seq is not None else None
+            s.preview_track = known or s.track
             if s.preview_at is not None:
                 dt = now - s.preview_at
                 s.preview_interval = dt if s.preview_interval is None else 0.8 * s.preview_interval + 0.2 * dt
@@ -369,8 +396,9 @@ class VehicleWatch:
             self._set_preview_subscribed(False)
         return left
 
-    def wait_preview(self, after: int, timeout: float) -> tuple[int, bytes] | None:
-        """The newest JPEG with a sequence number above `after`, waiting up to `timeout` s for one.
+    def wait_preview(self, after: int, timeout: float) -> tuple[int, bytes, TrackInfo | None] | None:
+        """The newest JPEG with a sequence number above `after` and the track of that frame, waiting up
+        to `timeout` s for one.
 
         Only the newest frame is ever handed out: a slow page skips frames instead of queueing them.
         This uses the condition's own real-time wait; the injected clock only stamps messages.
@@ -383,7 +411,7 @@ class VehicleWatch:
             s = self._latest
             if s.preview is None or s.preview_seq <= after:
                 return None
-            return s.preview_seq, s.preview
+            return s.preview_seq, s.preview, s.preview_track
 
     # ----------------------------------------------------------------- state and commands
 

@@ -18,6 +18,7 @@
   let state = null; // last /api/state
   let serverUp = true;
   let picture = null; // ImageBitmap of the newest preview
+  let pictureTrack = null; // the track message of the frame in `picture` (null: unknown)
   let seq = 0;
   let frames = 0;
   let drag = null; // {x0, y0, x1, y1, epoch, frameSize} in canvas pixels while the operator draws
@@ -62,7 +63,8 @@
       ctx.font = "20px system-ui, sans-serif";
       ctx.fillText("waiting for the preview…", 20, 40);
     }
-    const track = state && state.alive ? state.track : null;
+    // The box is the one of the frame on screen, so it sits on the target even when the camera swings.
+    const track = state && state.alive ? pictureTrack || state.track : null;
     const vstate = state ? state.state : null;
     if (track && track.box && track.present !== false) {
       const [x, y] = frameToCanvas(track.box[0], track.box[1]);
@@ -112,6 +114,11 @@
           const bitmap = await createImageBitmap(await r.blob());
           if (picture) picture.close();
           picture = bitmap;
+          try {
+            pictureTrack = JSON.parse(r.headers.get("X-Track") || "null");
+          } catch (e) {
+            pictureTrack = null;
+          }
           if (canvas.width !== bitmap.width || canvas.height !== bitmap.height) {
             canvas.width = bitmap.width;
             canvas.height = bitmap.height;
@@ -301,6 +308,7 @@
   window.tu3 = {
     get frames() { return frames; },
     get state() { return state; },
+    get pictureTrack() { return pictureTrack; },
     get unlocked() { return session !== null; },
     frameToClient(fx, fy) {
       const [cx, cy] = frameToCanvas(fx, fy);
