@@ -15,7 +15,10 @@ from hypothesis import strategies as st
 
 from tracker import metrics
 
-got10k_metrics = pytest.importorskip("got10k.utils.metrics", reason="needs the got10k package (dev extra)")
+
+def got10k_metrics() -> Any:
+    """The toolkit's metric functions; the calling test skips when the got10k package (dev extra) is absent."""
+    return pytest.importorskip("got10k.utils.metrics", reason="needs the got10k package (dev extra)")
 
 
 def import_got10k_experiment() -> Any:
@@ -24,6 +27,7 @@ def import_got10k_experiment() -> Any:
     got10k 0.1.3 uses only ``six.string_types``; when six is not installed a stand-in providing just that
     is placed in sys.modules for the import and removed again, so nothing else ever sees it.
     """
+    pytest.importorskip("got10k", reason="needs the got10k package (dev extra)")
     if "six" in sys.modules or importlib.util.find_spec("six") is not None:
         return importlib.import_module("got10k.experiments.got10k")
     stand_in = types.ModuleType("six")
@@ -47,7 +51,7 @@ def test_iou_matches_got10k_rect_iou() -> None:
     b[:500] = a[:500] + rng.normal(0, 5, size=(500, 4))  # plenty of heavily overlapping pairs too
     b[:500, 2:] = np.abs(b[:500, 2:]) + 0.1
     ours = metrics.iou(a, b)
-    theirs = got10k_metrics.rect_iou(a.copy(), b.copy())
+    theirs = got10k_metrics().rect_iou(a.copy(), b.copy())
     np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-9)
     assert (ours > 0.5).sum() > 100  # the comparison covered real overlaps, not only zeros
 
@@ -57,7 +61,7 @@ def test_iou_with_image_bound_matches_got10k() -> None:
     a, b = random_boxes(rng, 1000), random_boxes(rng, 1000)
     bound = (320.0, 240.0)
     ours = metrics.iou(a, b, bound=bound)
-    theirs = got10k_metrics.rect_iou(a.copy(), b.copy(), bound=bound)  # it clips its inputs in place
+    theirs = got10k_metrics().rect_iou(a.copy(), b.copy(), bound=bound)  # it clips its inputs in place
     np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-9)
     assert not np.allclose(ours, metrics.iou(a, b))  # clipping changed something
 
@@ -65,7 +69,7 @@ def test_iou_with_image_bound_matches_got10k() -> None:
 def test_center_error_matches_got10k() -> None:
     rng = np.random.default_rng(2)
     a, b = random_boxes(rng, 500), random_boxes(rng, 500)
-    np.testing.assert_allclose(metrics.center_error(a, b), got10k_metrics.center_error(a, b), atol=1e-9)
+    np.testing.assert_allclose(metrics.center_error(a, b), got10k_metrics().center_error(a, b), atol=1e-9)
 
 
 def test_ao_sr_and_curve_match_got10k_evaluate() -> None:
