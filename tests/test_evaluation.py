@@ -185,3 +185,17 @@ def test_eval_command_reports_a_bad_dataset(tmp_path: Path, capsys: pytest.Captu
     assert main(argv) == 2
     assert "unknown dataset layout" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_init_waits_for_the_first_visible_frame(tmp_path: Path) -> None:
+    from tests.test_datasets import make_got10k_seq
+    from tracker.evaluation import run_sequence
+
+    seq = load_got10k(tmp_path, [make_got10k_seq(tmp_path, "late", n=6, absent={0, 1}).name])[0]
+    run = run_sequence(NullTracker(), seq)
+    assert run.init_index == 2
+    assert np.isnan(run.boxes[:2]).all() and not run.present[:2].any()
+    np.testing.assert_array_equal(run.boxes[2:], np.repeat(seq.boxes[2:3], 4, axis=0))
+    assert run.update_times.size == 3
+    result = evaluate(NullTracker, [seq], name="null", progress=False)
+    assert result["frames"] == 3 and result["absent_frames"] == 0  # absent frames before init do not count
