@@ -123,6 +123,7 @@ class FollowService:
         self._loop = loop
         self.pipeline: Any = None
         self.telemetry: Any = None
+        self.recorder: Any = None
         self._started: list[str] = []
         self._stop = threading.Event()
         self._last_status = ""
@@ -182,13 +183,15 @@ class FollowService:
         if not self.config.machine.record_dir:
             return
         try:
-            from app import recorder  # type: ignore[attr-defined]
+            from app.recorder import open_recorder
         except ImportError:
             log.warning("machine.record_dir is set but app.recorder is not part of this build: not recording")
             return
-        sink = recorder.open_recorder(self.config, self.pipeline) if hasattr(recorder, "open_recorder") else None
-        if sink is not None:
-            self.pipeline.add_sink(sink)
+        self.recorder = open_recorder(self.config, self.pipeline)  # None (with a warning) if it cannot record
+        if self.recorder is not None:
+            self.pipeline.add_sink(self.recorder)
+            self._started.append("recorder")
+            log.info("recording to %s", getattr(self.recorder, "path", self.config.machine.record_dir))
 
     def request_stop(self) -> None:
         """From a signal handler or another thread: make `run_forever()` return."""
@@ -217,6 +220,8 @@ class FollowService:
         self.notifier.stopping("stopping: zero setpoint sent, closing")
         if "pipeline" in self._started:
             self.pipeline.stop(reason="service stopping")  # joins, then the zero setpoint if following
+        if "recorder" in self._started:
+            self.recorder.stop()  # after the pipeline: the final zero setpoint is in the record
         if "telemetry" in self._started:
             self.telemetry.stop()
         if "link" in self._started:

@@ -240,3 +240,18 @@ def test_doctor_reports_each_part(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert rc == 1  # nobody heartbeats on that port
     assert "OK   camera" in out and "320x240" in out and "OK   model" in out
     assert "FAIL link" in out and "no heartbeat" in out
+
+
+def test_record_dir_records_the_flight(tmp_path: Path) -> None:
+    cfg = AppConfig().with_value("telemetry.enabled", False).with_value("machine.record_dir", str(tmp_path))
+    for rig in make_rig(cfg):
+        service = FollowService(cfg, rig.clock, RecordingNotifier(), source=rig.source, tracker=rig.tracker,
+                                link=rig.link)
+        service.start(run_pipeline=False)
+        assert service.recorder is not None
+        for _ in range(3):
+            rig.clock.advance(1 / 30)
+            service.pipeline.step()
+        service.stop()
+        cycles = list(tmp_path.glob("*/cycles.jsonl"))
+        assert len(cycles) == 1 and len(cycles[0].read_text().splitlines()) == 3
