@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -164,3 +165,32 @@ def test_mavlink_point_with_frame_size_and_refusal(mrig: tuple[Rig, int], capsys
                "--frame-size", f"{W}x{H}") == 0
     run_following(rig, 3)
     assert rig.pipeline.state is SafetyState.ENGAGED
+
+
+def test_mavlink_gcs_heartbeats_count_as_ground_station_contact() -> None:
+    """QGC's HEARTBEAT (MAV_TYPE_GCS), routed by the autopilot, keeps a "hold" policy following."""
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    cfg = AppConfig().with_value("safety.gcs_loss_policy", "hold").with_value("safety.gcs_timeout", 0.5)
+    for rig in make_rig(cfg):
+        rig.pipeline.attach_link_handlers()
+        port = rig.copter.route_gcs()
+        qgc = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+        try:
+            rig.engage_right()
+            for _ in range(int(0.6 / DT)):
+                rig.tick()
+            assert rig.pipeline.state is SafetyState.HOLD
+            t_lost = rig.clock.now()
+            qgc.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+            deadline = time.monotonic() + 5.0
+            while True:
+                rec = rig.pipeline.step()
+                if rec is not None and rec.state is SafetyState.ENGAGED:
+                    break
+                assert time.monotonic() < deadline, "the GCS heartbeat never reached the pipeline"
+                time.sleep(0.005)
+            assert rig.clock.now() == t_lost  # the clock did not move: the heartbeat alone resumed it
+        finally:
+            qgc.close()
