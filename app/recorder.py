@@ -371,6 +371,7 @@ class FlightRecorder:
 
     def instrument(self, source: Any, tracker: Any, link: Any) -> tuple[Any, Any, Any]:
         """Wrap the pipeline's source, tracker and link so each step is recorded (build the pipeline with these)."""
+        self.event("tracker", str(getattr(tracker, "name", type(tracker).__name__)))
         return RecordingSource(source, self), RecordingTracker(tracker, self), RecordingLink(link, self)
 
     def attach_link(self, link: Any) -> None:

@@ -450,6 +450,10 @@ def replay_flight(flight: Flight, *, tracker: str | None = None, config_path: st
                 notes.append(f"step {i}: engage refused in replay: {why}")
 
     source = ReplaySource(flight, clock, link, on_step)
+    if tracker is None:  # the tracker that flew (the recorder notes it), else the config's
+        flown = [str(ev.get("text")) for ev in flight.events if ev.get("kind") == "tracker"]
+        if flown and flown[-1] != config.tracker.name:
+            tracker = flown[-1]
     trk = _build_tracker(tracker, config, source)
     results: dict[int, Any] = {}
 
@@ -608,7 +612,10 @@ def report_for(flight: Flight, run: ReplayRun) -> dict[str, Any]:
         "frames_missing": len(run.missing_frames),
         "setpoints": setpoints,
         "states": {"compared": compared, "mismatches": mism, "first_mismatch": first_mismatch},
-        "transitions": {"flight": live_transitions, "replay": rep_transitions},
+        # State changes ("IDLE->ENGAGED") compared; the texts also name where a command came from.
+        "transitions": {"flight": [t.split(":", 1)[0] for t in live_transitions],
+                        "replay": [t.split(":", 1)[0] for t in rep_transitions],
+                        "flight_text": live_transitions, "replay_text": rep_transitions},
         "tracker_vs_flight": _tracker_agreement(flight, run),
         "groundtruth": None,
         "notes": run.notes,
@@ -618,7 +625,8 @@ def report_for(flight: Flight, run: ReplayRun) -> dict[str, Any]:
         report["groundtruth"] = {"flight": _groundtruth_scores(flight, live_boxes),
                                  "replay": _groundtruth_scores(flight, rep_boxes)}
     report["identical"] = (setpoints["differing_steps"] == 0 and mism == 0
-                           and setpoints["flight_sends"] == setpoints["replay_sends"])
+                           and setpoints["flight_sends"] == setpoints["replay_sends"]
+                           and report["transitions"]["flight"] == report["transitions"]["replay"])
     return report
 
 

@@ -101,7 +101,7 @@ def record_flight(tmp: Path, *, frames: int = 60, tracker: str = "kcf", frame_fo
     clock = ManualClock(100.0)
     base = config or load_config(None)
     cfg = replace(base, machine=replace(base.machine, record_dir=str(tmp / "flights")),
-                  telemetry=replace(base.telemetry, enabled=False))
+                  telemetry=replace(base.telemetry, enabled=False), tracker=replace(base.tracker, name=tracker))
     link = MavLink(LinkConfig(url="udpin:127.0.0.1:0", stream_rates={}), clock)
     link.start()
     addr = link.local_address
@@ -174,6 +174,7 @@ def test_frames_are_recorded_losslessly_with_their_times(flight: RecordedFlight)
         index, seq, t_capture, _t_read, offset, length = row.split(",")
         img = cv2.imdecode(np.frombuffer(data[int(offset) : int(offset) + int(length)], np.uint8), cv2.IMREAD_COLOR)
         original = cv2.imread(str(flight.clip / f"{int(seq):08d}.png"))
+        assert img is not None and original is not None
         assert np.array_equal(img, original)
         assert float(t_capture) == pytest.approx(100.0 + (int(seq) - 1) / 30)
 
