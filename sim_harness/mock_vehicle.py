@@ -373,6 +373,12 @@ class MockVehicle:
             self._t_last = now
             self._send_due(now)
 
+    def wait(self, timeout: float) -> bool:
+        """Block until something can be read (or `timeout` s pass); True if readable."""
+        if self._conn is None:
+            return False
+        return bool(self._conn.select(timeout))
+
     def pump(self) -> int:
         """Receive and handle what is pending without advancing time; returns messages handled."""
         return self._receive_all()

@@ -20,6 +20,7 @@ the app's logic independent of tracker quality.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -63,6 +64,7 @@ class RunOptions:
     config_path: str | None = None
     nano_dir: Path | None = None
     fallback: bool = True  # try FALLBACKS when `tracker` cannot be built
+    fps: float | None = None  # camera rate override (None: the scenario's)
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +162,8 @@ class ClosedLoop:
     """One scenario run. Use `run()`; the pieces are attributes so tests can look inside."""
 
     def __init__(self, scenario: Scenario, options: RunOptions, frame_hooks: Sequence[FrameHook] = ()) -> None:
+        if options.fps is not None and scenario.footage is None:
+            scenario = dataclasses.replace(scenario, fps=options.fps)
         self.scenario = scenario
         self.options = options
         self.frame_hooks = list(frame_hooks)
@@ -198,40 +202,52 @@ class ClosedLoop:
         return ProceduralCamera(renderer, lambda: _pose(self.vehicle), self.clock, sc.fps), model, size
 
     def _connect(self) -> None:
-        """Bring the link up against the mock and wait for its first heartbeat and attitude."""
+        """Bring the link up against the mock and wait for its first heartbeat and attitude.
+
+        The mock (udpin) can only answer once the link's first packet has told it where the link is;
+        that wait is in real time with the clock stopped, so every run starts at the same clock time.
+        """
         assert self.link is not None  # noqa: S101 - set in run()
         deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
-            if isinstance(self.clock, ManualClock):
-                self.clock.advance(0.05)
-            self.vehicle.update()
-            time.sleep(0.005)
+        while self.vehicle.received_count == 0:
+            self.vehicle.wait(0.05)
+            self.vehicle.pump()
+            if time.monotonic() > deadline:
+                raise SimError(f"the app's MAVLink link never reached the mock vehicle on {self.vehicle.client_url()}")
+        self._offsets = (0, 0)
+        self._settle()
+        for _ in range(200):  # 10 s of simulated time at most
             st = self.link.state
             if st.heartbeats > 0 and math.isfinite(st.t_attitude):
-                break
-        else:
-            raise SimError(f"the app's MAVLink link never heard the mock vehicle on {self.vehicle.client_url()}")
-        # Let both ends go quiet, then note how far apart their message counters are.
-        time.sleep(0.2)
+                return
+            self._advance(0.05)
+        raise SimError(f"the app's MAVLink link never heard the mock vehicle on {self.vehicle.client_url()}")
+
+    def _settle(self) -> None:
+        """Let both ends go quiet, then note how far apart their message counters are."""
+        assert self.link is not None  # noqa: S101 - set in run()
+        time.sleep(0.1)
         self.vehicle.pump()
         stats = self.link.stats
         self._offsets = (self.vehicle.sent_count - stats.messages_in, stats.messages_out - self.vehicle.received_count)
 
+    def _advance(self, dt: float) -> None:
+        if isinstance(self.clock, ManualClock):
+            self.clock.advance(dt)
+            self.vehicle.update()
+            self._sync()
+        else:
+            self.vehicle.update()
+            time.sleep(dt)
+
     def _await_guided(self) -> None:
         """After the pilot's preflight, let time run until the app has heard GUIDED + armed (next heartbeat)."""
         assert self.link is not None  # noqa: S101 - set in run()
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
+        for _ in range(200):
             st = self.link.state
             if st.mode == "GUIDED" and st.armed:
                 return
-            if isinstance(self.clock, ManualClock):
-                self.clock.advance(0.05)
-                self.vehicle.update()
-                self._sync()
-            else:
-                self.vehicle.update()
-                time.sleep(0.05)
+            self._advance(0.05)
         raise SimError("the app never saw the vehicle in GUIDED and armed after preflight")
 
     def _sync(self, timeout: float = 0.5) -> bool:
@@ -247,8 +263,13 @@ class ClosedLoop:
             if delivered_in and delivered_out:
                 return True
             if time.monotonic() > deadline:
+                log.warning("stepped sync timed out: link in %d/%d, vehicle in %d/%d", stats.messages_in,
+                            self.vehicle.sent_count, self.vehicle.received_count, stats.messages_out)
                 return False
-            time.sleep(0.0003)
+            if not delivered_out:
+                self.vehicle.wait(0.002)  # wakes as soon as the link's bytes arrive
+            else:
+                time.sleep(0.0002)
 
     # ------------------------------------------------------------------ events
     def _now(self) -> float:

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 BGR = tuple[int, int, int]
+_AA_MARGIN = 2  # px: anti-aliased edges reach this far beyond a shape's vertices
 
 
 class SceneError(Exception):
@@ -415,10 +416,11 @@ class SceneRenderer:
 
     @staticmethod
     def _draw(img: np.ndarray, d: _Drawable, color: BGR | None = None) -> None:
+        """Draw `d` in its colours, or all in `color` (truth masks: same anti-aliased edges as the image)."""
         for poly, col in zip(d.polys, d.colors, strict=True):
-            cv2.fillConvexPoly(img, poly, color or col, lineType=cv2.LINE_AA if color is None else cv2.LINE_8)
+            cv2.fillConvexPoly(img, poly, color or col, lineType=cv2.LINE_AA)
         for (ctr, rad), col in zip(d.circles, d.circle_colors, strict=True):
-            cv2.circle(img, ctr, rad, color or col, -1, lineType=cv2.LINE_AA if color is None else cv2.LINE_8)
+            cv2.circle(img, ctr, rad, color or col, -1, lineType=cv2.LINE_AA)
 
     def _truth(self, pose: Pose, drawables: Sequence[_Drawable], t: float) -> TargetTruth:
         cam = self.camera
@@ -434,8 +436,9 @@ class SceneRenderer:
         x1, y1 = allp.max(axis=0)
         full = (float(x0), float(y0), float(x1 - x0 + 1), float(y1 - y0 + 1))
         # Visible share: the target drawn alone vs the target with everything nearer drawn over it.
-        bx0, by0 = int(max(0, math.floor(x0))), int(max(0, math.floor(y0)))
-        bx1, by1 = int(min(cam.width, math.ceil(x1) + 1)), int(min(cam.height, math.ceil(y1) + 1))
+        m = _AA_MARGIN
+        bx0, by0 = int(max(0, math.floor(x0) - m)), int(max(0, math.floor(y0) - m))
+        bx1, by1 = int(min(cam.width, math.ceil(x1) + m + 1)), int(min(cam.height, math.ceil(y1) + m + 1))
         full_area = self._mask_area(target, full)
         visible_area = 0
         box = None
@@ -460,11 +463,12 @@ class SceneRenderer:
     def _mask_area(self, d: _Drawable, full: tuple[float, float, float, float]) -> int:
         """Pixel area of a drawable on an unbounded canvas (drawn into its own bounding-box patch)."""
         x, y, w, h = full
-        pw, ph = int(math.ceil(w)) + 2, int(math.ceil(h)) + 2
+        m = _AA_MARGIN
+        pw, ph = int(math.ceil(w)) + 2 * m + 2, int(math.ceil(h)) + 2 * m + 2
         if pw * ph > 4_000_000:
             return pw * ph
         patch = np.zeros((ph, pw), np.uint8)
-        off = np.array([int(math.floor(x)) - 1, int(math.floor(y)) - 1], np.int32)
+        off = np.array([int(math.floor(x)) - m, int(math.floor(y)) - m], np.int32)
         shifted = _Drawable(d.depth, d.kind, d.index, [p - off for p in d.polys],
                             [((c[0] - int(off[0]), c[1] - int(off[1])), r) for c, r in d.circles],
                             list(d.colors), list(d.circle_colors))
