@@ -83,6 +83,7 @@ class ScriptedVehicle:
         self.period = 1.0 / fps
         self.commands: list[dict[str, Any]] = []
         self.previews_sent = 0
+        self.gcs_contacts = 0
         self.k = 0
         self.engaged = False
         self.state, self.reason = "IDLE", "waiting for a follow command"
@@ -109,6 +110,7 @@ class ScriptedVehicle:
         self._status = self._session.declare_publisher(key_for(self.vehicle, "status"))
         self.preview = self._session.declare_publisher(key_for(self.vehicle, "preview"))
         self._cmd = self._session.declare_queryable(key_for(self.vehicle, "cmd"), self._on_cmd)
+        self._gcs = self._session.declare_subscriber(key_for(self.vehicle, "gcs"), self._on_gcs)
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="scripted-vehicle")
         self._thread.start()
@@ -125,6 +127,10 @@ class ScriptedVehicle:
     @property
     def watched(self) -> bool:
         return _matching(self.preview)
+
+    def _on_gcs(self, _sample: zenoh.Sample) -> None:
+        with self._lock:
+            self.gcs_contacts += 1
 
     def _on_cmd(self, query: zenoh.Query) -> None:
         req = json.loads(query.payload.to_bytes()) if query.payload else {}
@@ -389,6 +395,7 @@ def test_bad_commands_get_a_reason_and_never_reach_the_vehicle(vehicle: Scripted
 def test_preview_is_subscribed_only_while_a_page_polls(vehicle: ScriptedVehicle, ui: GcsUi) -> None:
     live_state(ui)
     assert not vehicle.watched and vehicle.previews_sent == 0  # nobody watching: the vehicle encodes nothing
+    assert vehicle.gcs_contacts == 0  # and no ground-station contact is claimed
     # the subscription starts with the first poll: the first frame may take a poll or two
     status, headers, jpeg = wait_until(
         lambda: (r := http(ui, "/api/preview?after=0&viewer=a"))[0] != 204 and r, "a first preview frame"
@@ -400,6 +407,8 @@ def test_preview_is_subscribed_only_while_a_page_polls(vehicle: ScriptedVehicle,
     status, headers, _ = http(ui, f"/api/preview?after={seq}&viewer=a")
     assert status == 204 or int(headers["X-Seq"]) > seq  # never the same frame twice
     assert vehicle.watched and api(ui, "/api/state")["viewers"] == 1
+    wait_until(lambda: (ui.watch.touch_viewer("a"), vehicle.gcs_contacts > 0)[1],
+               "ground-station contact on tu3/<vehicle>/gcs while watched")
     wait_until(lambda: not vehicle.watched, "the preview unsubscribed once the lease ran out")
     assert api(ui, "/api/state")["preview_subscribed"] is False
     sent = vehicle.previews_sent
@@ -458,8 +467,9 @@ def test_loopback_server_refuses_foreign_host_headers(ui: GcsUi) -> None:
 # ------------------------------------------------------------------------------ the browser (Done when)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
+    """One headless Chromium for the module (each test opens its own page)."""
     if not Path(CHROMIUM).exists() or shutil.which("chromium") is None:
         pytest.skip(f"needs Debian's chromium at {CHROMIUM} (apt-get install chromium)")
     sync_api = pytest.importorskip("playwright.sync_api", reason="needs the playwright Python package")
@@ -558,6 +568,19 @@ def test_browser_watch_draw_follow_and_stop(vehicle: ScriptedVehicle, ui: GcsUi,
     shot = ARTEFACTS / "gcs_ui_engaged.png"
     page.screenshot(path=str(shot))
     print(f"screenshot: {shot}")
+
+    # a second viewer watches the same follow but, not unlocked, cannot stop or redirect it
+    n = len(vehicle.commands)
+    other = browser.new_page(viewport={"width": 900, "height": 560}, bypass_csp=True)
+    other.goto(ui.url)
+    other.wait_for_function("tu3.frames >= 3 && tu3.state && tu3.state.state === 'ENGAGED'", timeout=20000)
+    assert other.is_disabled("#stop")
+    other.keyboard.press("Escape")
+    _drag(other, (100, 100, 60, 60))
+    other.wait_for_function("document.getElementById('message').textContent.includes('view-only')", timeout=10000)
+    assert api(ui, "/api/state")["viewers"] == 2
+    other.close()
+    assert len(vehicle.commands) == n and vehicle.state == "ENGAGED"
 
     # Stop: the vehicle disengages, the page shows why
     page.click("#stop")

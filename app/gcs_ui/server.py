@@ -139,9 +139,14 @@ class GcsUi:
         self._threads = []
 
     def _housekeeping(self) -> None:
-        """Drop expired viewer leases (and with the last one, the preview subscription)."""
+        """Drop expired viewer leases (with the last one, the preview subscription); while a page
+        watches, tell the vehicle once a second that its ground station is there."""
+        beat = False
         while not self._stopping.wait(0.5):
-            self.watch.expire_viewers()
+            watching = self.watch.expire_viewers() > 0
+            beat = not beat
+            if watching and beat:
+                self.watch.ground_station_alive()
 
     # ---------------------------------------------------------------- request logic (no HTTP here)
 

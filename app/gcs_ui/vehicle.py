@@ -5,6 +5,9 @@ and to `tu3/<vehicle>/preview` only while at least one page holds a viewer lease
 every frame request). The vehicle publishes JPEGs only while its preview publisher has a matching
 subscriber, so a ground station nobody looks at costs the Pi no encoding.
 
+While a page watches, it also puts on `tu3/<vehicle>/gcs` once a second: ground-station contact for the
+vehicle's `safety.gcs_loss_policy` (a view nobody looks at is no ground station).
+
 The vehicle counts as alive while any message arrived within `vehicle_timeout`. Each time it comes
 back after silence (or reports a new `session` id in its status) the *epoch* changes: a page that
 drew a box on a picture from before the change is stale, and its follow is refused (see `gate`).
@@ -383,6 +386,12 @@ class VehicleWatch:
         with self._lock:
             self._latest.viewers[viewer] = self._clock.now()
         self._set_preview_subscribed(True)
+
+    def ground_station_alive(self) -> None:
+        """Put on `tu3/<vehicle>/gcs`: the vehicle counts it as ground-station contact (its
+        safety.gcs_loss_policy). The server calls this about once a second while a page is watching."""
+        if self._started:
+            self._session.put(key_for(self.vehicle, "gcs"), b"ui")
 
     def expire_viewers(self) -> int:
         """Drop leases not renewed within `viewer_lease`; unsubscribe the preview when none is left."""
