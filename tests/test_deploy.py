@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import configparser
+import contextlib
 import hashlib
 import os
 import re
@@ -294,3 +295,118 @@ def test_configparser_reads_the_unit() -> None:
     parser.optionxform = str  # type: ignore[assignment,method-assign]
     parser.read_string(UNIT.read_text())
     assert parser.sections() == ["Unit", "Service", "Install"]
+
+
+# ------------------------------------------------- the service's notify protocol, as systemd sees it
+class _NotifySocket:
+    """systemd's side of NOTIFY_SOCKET: a unix datagram socket collecting (time, message)."""
+
+    def __init__(self, path: Path) -> None:
+        import socket
+
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.1)
+        self.messages: list[tuple[float, str]] = []
+
+    def poll(self, seconds: float) -> None:
+        import time
+
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            with contextlib.suppress(TimeoutError):
+                self.messages.append((time.monotonic(), self.sock.recv(4096).decode()))
+
+    def wait_for(self, needle: str, timeout: float = 60.0) -> float:
+        import time
+
+        end = time.monotonic() + timeout
+        while True:
+            for t, m in self.messages:
+                if needle in m:
+                    return t
+            assert time.monotonic() < end, f"no {needle!r} from the service; got {[m for _, m in self.messages]}"
+            self.poll(0.2)
+
+    def count(self, needle: str) -> int:
+        return sum(needle in m for _, m in self.messages)
+
+
+@pytest.mark.slow
+def test_service_notify_ready_watchdog_stops_on_stall_stopping_on_sigterm(tmp_path: Path) -> None:
+    """`tu3-follow run` under a fake systemd: READY once, WATCHDOG while frames flow, none once the camera
+    stalls (a video that ends), STOPPING=1 on SIGTERM; the flight it recorded replays."""
+    import signal
+    import socket
+    import threading
+    import time
+
+    import cv2
+    import numpy as np
+    from pymavlink import mavutil
+
+    video = tmp_path / "short.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (320, 240))
+    for i in range(45):
+        img = np.full((240, 320, 3), 50, np.uint8)
+        cv2.rectangle(img, (100 + i, 90), (150 + i, 150), (30, 200, 230), -1)
+        writer.write(img)
+    writer.release()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    copter = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(0.1):
+            copter.mav.heartbeat_send(2, 3, 129, 4, 4)  # quadrotor, ArduPilot, armed+custom, GUIDED, active
+            copter.mav.attitude_send(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    beater = threading.Thread(target=beat, daemon=True)
+    beater.start()
+    config = tmp_path / "vehicle.toml"
+    config.write_text(f'[machine]\nrecord_dir = "{tmp_path / "flights"}"\n')
+    notify = _NotifySocket(tmp_path / "notify.sock")
+    env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "1000000"}
+    env.pop("WATCHDOG_PID", None)
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "run", "--config", str(config), "--camera", str(video),
+                             "--tracker", "null", "--no-telemetry", "--link", f"udpin:127.0.0.1:{port}"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        t_ready = notify.wait_for("READY=1")
+        notify.wait_for("WATCHDOG=1")
+        # The 45-frame video ends within ~1.5 s: from then on no frame is processed, so the pings must
+        # stop (systemd would then kill and restart the service) while the process itself stays up.
+        deadline = time.monotonic() + 60
+        while True:
+            notify.poll(0.5)
+            pings = [t for t, m in notify.messages if "WATCHDOG=1" in m]
+            if time.monotonic() - pings[-1] > 2.0:  # a 2 s silence, at a 0.5 s ping interval
+                break
+            assert time.monotonic() < deadline, "WATCHDOG pings never stopped after the video ended"
+        assert proc.poll() is None, proc.communicate()[0]
+        assert len(pings) >= 1 and pings[0] >= t_ready
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0, out
+        notify.poll(0.3)
+        notify.wait_for("STOPPING=1")
+        assert notify.count("READY=1") == 1
+        assert notify.count("WATCHDOG=1") == len(pings)  # nothing after the stall
+    finally:
+        stop.set()
+        beater.join(5)
+        copter.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        notify.sock.close()
+    # The service recorded the flight (machine.record_dir); it replays with the recorded tracker outputs.
+    from app.replay import load_flight, replay_flight, report_for
+
+    (flight_dir,) = (tmp_path / "flights").iterdir()
+    flight = load_flight(flight_dir)
+    report = report_for(flight, replay_flight(flight, tracker="logged"))
+    # (a real-time file source hands over only the newest frame, so one may be skipped)
+    assert 40 <= report["frames"] <= 45 and report["frames_missing"] == 0 and report["skipped"] == []
