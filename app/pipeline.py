@@ -131,6 +131,7 @@ class FollowPipeline:
         self._frame: Frame | None = None
         self._frame_size: tuple[int, int] | None = None
         self._tracking = False
+        self._last_result: TrackResult | None = None  # the newest frame's tracker result while following
         self._last_gcs = -math.inf
         self._last_record: CycleRecord | None = None
         self._cycles = 0
@@ -273,8 +274,13 @@ class FollowPipeline:
                 estimate = self.smoother.update(measurement, self._frame_size or (1, 1), frame.t_capture, now)
             else:
                 estimate = self.smoother.predict(now)
+        if frame is not None:
+            self._last_result = result
+        # A cycle without a new frame re-uses the newest frame's verdict (the track did not get worse
+        # because the camera is between frames) and proposes no motion: setpoints follow frames.
+        verdict = result if frame is not None else self._last_result
         proposal = None
-        if estimate is not None:
+        if estimate is not None and frame is not None:
             attitude_fresh = now - vehicle.t_attitude <= self.config.safety.attitude_timeout
             proposal = self.controller.step(estimate, vehicle, now, attitude_fresh)
         frame_age = now - self._frame.t_capture if self._frame is not None else math.inf
@@ -282,8 +288,8 @@ class FollowPipeline:
             gcs_age = now - self._last_gcs
         decision = self.supervisor.cycle(CycleInputs(
             now=now, vehicle=vehicle, frame_age=frame_age,
-            score=result.score if result is not None else None,
-            present=result.present if result is not None else None,
+            score=verdict.score if verdict is not None else None,
+            present=verdict.present if verdict is not None else None,
             estimate_valid=estimate is not None and estimate.valid,
             gcs_age=gcs_age, proposal=proposal,
         ))
@@ -293,9 +299,10 @@ class FollowPipeline:
             self._command_decision = None
         if self._tracking and not self.supervisor.engaged:
             self._tracking = False
+            self._last_result = None
             self.smoother.reset()
             self.controller.reset()
-        self._report_tracking(result)
+        self._report_tracking(verdict if self._tracking else None)
         record = self._record(now, frame, result, estimate, decision, vehicle, track_ms, notes)
         self._count(now, frame is not None)
         if frame is None and record.transition is None and not decision.stop_sent and not notes:
@@ -347,7 +354,8 @@ class FollowPipeline:
             return f"engage failed: tracker refused the box: {exc}"
         self.smoother.reset()
         self.controller.reset(now)
-        self.smoother.update(TrackResult(box, 1.0, True), (w, h), frame.t_capture, now)
+        self._last_result = TrackResult(box, 1.0, True)  # the operator's box is the first, confident verdict
+        self.smoother.update(self._last_result, (w, h), frame.t_capture, now)
         ok, why = self.supervisor.engage(self.link.state, now, f"follow engaged ({cmd.kind.value}, {cmd.source})")
         self._tracking = ok
         return why if ok else f"engage failed: {why}"
@@ -401,7 +409,7 @@ class FollowPipeline:
                 self._last_frame_t = now
 
     # --------------------------------------------------------------- threads
-    def start(self, idle_wait: float = 0.002) -> None:
+    def start(self, idle_wait: float = 0.005) -> None:
         """Run step() on the pipeline's own thread until stop(). `idle_wait`: pause when no frame is new."""
         if self._thread is not None:
             raise PipelineError("pipeline already started")

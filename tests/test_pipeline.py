@@ -47,6 +47,22 @@ def test_no_frame_and_nothing_changed_returns_none(rig: Rig) -> None:
     assert rig.pipeline.step() is None
 
 
+def test_cycles_between_frames_keep_the_state_and_send_nothing(rig: Rig) -> None:
+    rig.engage_right()
+    states, sent_between = [], []
+    for i in range(30):
+        rig.source.stall = i % 2 == 1  # the pipeline polls faster than the camera delivers
+        rig.clock.advance(DT / 2)
+        rec = rig.pipeline.step()
+        if rec is not None:
+            states.append(rec.state)
+            if rec.seq is None:
+                sent_between.append(rec.setpoint)
+    assert set(states) == {SafetyState.ENGAGED}  # no ENGAGED/COASTING flapping between frames
+    assert all(sp is None for sp in sent_between)
+    assert not any(r.transition for r in rig.records[-15:])
+
+
 def test_engage_checks_the_command_and_answers_at_once(rig: Rig) -> None:
     ok, why = rig.pipeline.engage(RECT)
     assert not ok and "no camera frame yet" in why
