@@ -732,14 +732,45 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compare", metavar="OTHER",
                         help="also replay with this config file or tracker name and report both side by side")
     parser.add_argument("--jobs", type=int, default=1, help="flights replayed in parallel (processes)")
+    parser.add_argument("--autopilot-log", metavar="LOG",
+                        help="the autopilot's own .bin/.tlog to line up with (default: the flight's link.tlog)")
+
+
+def autopilot_alignment(flight: Flight, log_path: Path) -> dict[str, Any]:
+    """The autopilot's mode/arming timeline (app.logs) on the flight's clock, and how often the mode the
+    pipeline saw agrees with the log's mode at the same moment (times matched through wall time)."""
+    from app.logs import LogError, read_log
+
+    try:
+        timeline = read_log(log_path)
+    except LogError as exc:
+        return {"source": str(log_path), "error": str(exc)}
+    offset = float(flight.meta.get("clock_offset", 0.0)) - timeline.t_start  # flight clock -> log time
+    agree = total = 0
+    for c in flight.cycles.values():
+        if c.get("t") is None or not c.get("mode"):
+            continue
+        log_mode = timeline.mode_at(float(c["t"]) + offset)
+        if log_mode == "UNKNOWN":
+            continue
+        total += 1
+        agree += log_mode == c["mode"]
+    d = timeline.to_dict()
+    return {"source": str(log_path), "format": d["format"], "flight_to_log_offset_s": offset,
+            "modes": d["modes"], "arming": d["arming"], "skipped": d["skipped"],
+            "cycles_compared": total, "mode_agreement": agree / total if total else None}
 
 
 def replay_one(path: str, tracker: str | None, config: str | None, compare: str | None,
-               plots: str | None, video: str | None, progress: bool) -> dict[str, Any]:
+               plots: str | None, video: str | None, progress: bool,
+               autopilot_log: str | None = None) -> dict[str, Any]:
     """Replay one flight (and its --compare variant); the report dict. Runs in worker processes too."""
     flight = load_flight(path)
     run = replay_flight(flight, tracker=tracker, config_path=config, progress=progress)
     report = report_for(flight, run)
+    log_path = Path(autopilot_log) if autopilot_log else flight.path / "link.tlog"
+    if log_path.is_file() and log_path.stat().st_size > 0:
+        report["autopilot"] = autopilot_alignment(flight, log_path)
     if plots:
         report["plots"] = [str(write_plots(flight, run, Path(plots)))]
     if video:
@@ -781,7 +812,8 @@ def run(args: argparse.Namespace) -> int:
     reports: list[dict[str, Any]] = []
     errors: list[str] = []
     single = len(args.flights) == 1
-    jobs = [(f, args.tracker, args.config, args.compare, args.plots, args.video, single) for f in args.flights]
+    jobs = [(f, args.tracker, args.config, args.compare, args.plots, args.video, single, args.autopilot_log)
+            for f in args.flights]
     try:
         if single or args.jobs == 1:
             from tqdm import tqdm

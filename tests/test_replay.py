@@ -99,6 +99,12 @@ def test_cli_with_compare_plots_and_video(recorded: RecordedFlight, tmp_path: Pa
     assert Path(report["plots"][0]).stat().st_size > 10_000
     assert report["video"]["frames"] == 60 and (tmp_path / "replay.mp4").stat().st_size > 10_000
     assert "identical" in stdout.splitlines()[0] and "yes" in stdout.splitlines()[1]
+    # Lined up with the autopilot's side (the flight's own link.tlog): the same mode at the same moments.
+    ap = report["autopilot"]
+    assert ap["format"] == "tlog" and [m["mode"] for m in ap["modes"]] == ["GUIDED"]
+    # (cycles before the tlog's first heartbeat have no log mode to compare with)
+    assert len(recorded.records) - 3 <= ap["cycles_compared"] <= len(recorded.records)
+    assert ap["mode_agreement"] == 1.0
 
 
 def test_many_flights_in_parallel_with_a_summary(recorded: RecordedFlight, tmp_path: Path,
