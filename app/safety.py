@@ -128,6 +128,15 @@ class SafetySupervisor:
         self._listeners: list[Callable[[SafetyState, SafetyState, str], None]] = []
         self.send_errors = 0
 
+    @property
+    def link(self) -> LinkLike:
+        """Where setpoints go; a recorder may wrap it (`supervisor.link = wrapped`)."""
+        return self._link
+
+    @link.setter
+    def link(self, value: LinkLike) -> None:
+        self._link = value
+
     def add_listener(self, fn: Callable[[SafetyState, SafetyState, str], None]) -> None:
         """fn(old, new, reason) on every transition (pipeline thread; keep it quick)."""
         self._listeners.append(fn)

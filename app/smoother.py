@@ -32,7 +32,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
 from app.config import SmootherConfig
@@ -80,6 +79,9 @@ class Smoother:
     def __init__(self, config: SmootherConfig) -> None:
         self.config = config
         self._order = 2 if config.model == "cv" else 3
+        idx = np.arange(3 * self._order)
+        self._br, self._bc = np.meshgrid(idx // 3, idx // 3, indexing="ij")
+        self._same_axis = (idx[:, None] % 3) == (idx[None, :] % 3)
         self._kf: KalmanFilter | None = None
         self._t_filter = 0.0  # time the filter state refers to
         self._t_measured = -math.inf  # time of the last accepted measurement
@@ -132,15 +134,22 @@ class Smoother:
             self._camera = Camera.from_fov(self.config.hfov_deg, self.config.vfov_deg, *frame_size)
 
     def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        n = 3 * self._order
-        F = np.eye(n)
-        F[0:3, 3:6] = dt * np.eye(3)
-        if self._order == 3:
-            F[3:6, 6:9] = dt * np.eye(3)
-            F[0:3, 6:9] = 0.5 * dt * dt * np.eye(3)
-        Q = Q_discrete_white_noise(dim=self._order, dt=max(dt, 1e-6), var=self.config.accel_noise,
-                                   block_size=3, order_by_dim=False)
-        return F, Q
+        """Transition F and process noise Q for a step of dt seconds (one 2x2 / 3x3 block per axis).
+
+        Q is filterpy's `Q_discrete_white_noise(order, dt, var, block_size=3, order_by_dim=False)`,
+        written out so that a cycle does not rebuild it through generic code (tested equal).
+        """
+        if self._order == 2:
+            f = np.array([[1.0, dt], [0.0, 1.0]])
+            q = np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+        else:
+            f = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+            q = np.array([[dt**4 / 4, dt**3 / 2, dt**2 / 2], [dt**3 / 2, dt**2, dt], [dt**2 / 2, dt, 1.0]])
+        return self._per_axis(f), self._per_axis(q * self.config.accel_noise)
+
+    def _per_axis(self, block: np.ndarray) -> np.ndarray:
+        """kron(block, I3): the same derivative block for cx, cy and s (np.kron is slow for this size)."""
+        return np.where(self._same_axis, block[self._br, self._bc], 0.0)
 
     def _seed(self, z: np.ndarray, t: float) -> None:
         n = 3 * self._order

@@ -111,3 +111,16 @@ def test_measured_on_real_ground_truth_cv_beats_raw_and_ca(sot_dir: Path) -> Non
     assert cv["smoothed"] < cv["raw"] * 0.95, cv
     assert cv["smoothed"] < ca["smoothed"], (cv, ca)
     assert cv["size"] < 0.015  # below the injected size noise
+
+
+@pytest.mark.parametrize(("model", "order"), [("cv", 2), ("ca", 3)])
+def test_process_matrices_equal_filterpys(model: str, order: int) -> None:
+    from filterpy.common import Q_discrete_white_noise
+
+    sm = Smoother(SmootherConfig(model=model, accel_noise=0.3))
+    for dt in (0.001, 1 / 30, 0.37):
+        F, Q = sm._matrices(dt)
+        expected = Q_discrete_white_noise(dim=order, dt=dt, var=0.3, block_size=3, order_by_dim=False)
+        assert np.allclose(Q, expected, rtol=1e-12, atol=1e-15)
+        x = np.arange(3 * order, dtype=float)
+        assert (F @ x)[0] == pytest.approx(x[0] + dt * x[3] + (dt * dt / 2 * x[6] if order == 3 else 0.0))
