@@ -173,8 +173,25 @@ SECTIONS: dict[str, type] = {
     "telemetry": TelemetryConfig,
 }
 
-#: Sections the ground station may change in flight with {"cmd": "set"}; machine and tracker need a restart.
-SETTABLE_SECTIONS = ("smoother", "controller", "safety", "telemetry")
+#: Sections the ground station may change in flight with {"cmd": "set"}; machine and tracker need a
+#: restart, and the safety gates are deliberately not remotely tunable (a typo on a laptop must not
+#: be able to switch off a gate). Limits (`controller.max_*`) may only be lowered in flight.
+SETTABLE_SECTIONS = ("smoother", "controller", "telemetry")
+NOT_SETTABLE_KEYS = ("telemetry.command_token",)
+
+
+def check_settable(key: str, value: Any, loaded: AppConfig) -> str | None:
+    """Why `key` may not be set to `value` in flight (None: it may). `loaded` is the config from the file."""
+    section, _, name = key.partition(".")
+    if section not in SETTABLE_SECTIONS:
+        return f"{key}: only {', '.join(SETTABLE_SECTIONS)} keys can be set in flight"
+    if key in NOT_SETTABLE_KEYS:
+        return f"{key}: cannot be set remotely"
+    if section == "controller" and name.startswith("max_"):
+        limit = loaded.get_value(key)
+        if isinstance(value, int | float) and not isinstance(value, bool) and value > limit:
+            return f"{key}: limits may only be lowered in flight (the config file says {_fmt(limit)}), got {_fmt(value)}"
+    return None
 
 
 @dataclass(frozen=True, slots=True)

@@ -128,6 +128,7 @@ class FollowPipeline:
         self._commands: queue.SimpleQueue[_Engage | _Disengage | _Set] = queue.SimpleQueue()
         self._lock = threading.Lock()  # guards the fields read by other threads below
         self._pending_config = config  # the config after queued "set" commands (validation base)
+        self._loaded_config = config  # as loaded: in-flight "set" may only lower its limits
         self._frame: Frame | None = None
         self._frame_size: tuple[int, int] | None = None
         self._tracking = False
@@ -225,11 +226,11 @@ class FollowPipeline:
 
     def set_value(self, key: str, value: Any) -> tuple[bool, str]:
         """Change one algorithm parameter ("controller.yaw_kp"), validated; applied at the next step."""
-        section = key.partition(".")[0]
-        from app.config import SETTABLE_SECTIONS
+        from app.config import check_settable
 
-        if section not in SETTABLE_SECTIONS:
-            return False, f"{key}: only {', '.join(SETTABLE_SECTIONS)} keys can be set in flight"
+        refused = check_settable(key, value, self._loaded_config)
+        if refused is not None:
+            return False, refused
         with self._lock:
             try:
                 new = self._pending_config.with_value(key, value)

@@ -86,13 +86,15 @@ def test_zenoh_bad_commands_are_refused_with_a_reason(zrig: tuple[Rig, Telemetry
     rig, tel, ep = zrig
     assert gcs("follow", "--bbox", "900,900,10,10", "--connect", ep) == 1
     assert "outside the 480x270 camera frame" in capsys.readouterr().out
-    assert gcs("set", "controller.max_yaw_rate", "9", "--connect", ep) == 1
-    assert "controller.max_yaw_rate: must be in (0, 3], got 9" in capsys.readouterr().out
-    assert gcs("set", "machine.link", '"x"', "--connect", ep) == 1
-    assert "only smoother, controller, safety, telemetry" in capsys.readouterr().out
+    assert gcs("set", "controller.yaw_kp", "99", "--connect", ep) == 1
+    assert "controller.yaw_kp: must be in [0, 20], got 99" in capsys.readouterr().out
+    assert gcs("set", "controller.max_yaw_rate", "1.5", "--connect", ep) == 1
+    assert "limits may only be lowered in flight (the config file says 0.8)" in capsys.readouterr().out
+    assert gcs("set", "safety.min_score", "0", "--connect", ep) == 1
+    assert "only smoother, controller, telemetry keys" in capsys.readouterr().out
     assert gcs("follow", "--bbox", "1,2,3", "--connect", ep) == 2
     assert "--bbox needs 4 comma-separated numbers" in capsys.readouterr().err
-    assert rig.pipeline.state is SafetyState.IDLE and tel.rejected == 3
+    assert rig.pipeline.state is SafetyState.IDLE and tel.rejected == 4
 
 
 def test_zenoh_set_changes_a_gain(zrig: tuple[Rig, Telemetry, str]) -> None:

@@ -107,8 +107,14 @@ def test_set_value_applies_at_the_next_step(rig: Rig) -> None:
     ok, why = rig.pipeline.set_value("controller.max_yaw_rate", 0.25)
     assert ok and "0.25" in why
     assert rig.pipeline.config.controller.max_yaw_rate == 0.8
-    ok, why = rig.pipeline.set_value("controller.max_yaw_rate", 99)
+    ok, why = rig.pipeline.set_value("controller.max_yaw_rate", 0.9)
+    assert not ok and "may only be lowered in flight" in why
+    ok, why = rig.pipeline.set_value("controller.max_yaw_rate", -1)
     assert not ok and "controller.max_yaw_rate: must be in (0, 3]" in why
+    ok, why = rig.pipeline.set_value("safety.expected_mode", "LOITER")
+    assert not ok and "only smoother, controller, telemetry" in why
+    ok, why = rig.pipeline.set_value("telemetry.command_token", "")
+    assert not ok and "cannot be set remotely" in why
     rig.engage_right()
     sent = [r.setpoint for r in (rig.tick() for _ in range(60)) if r is not None and r.setpoint is not None]
     assert isinstance(sent[-1], VelocityYawRate) and sent[-1].yaw_rate == pytest.approx(0.25)
