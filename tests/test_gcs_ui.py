@@ -28,7 +28,7 @@ from app.config import ZenohConfig
 from app.gcs_ui.errors import CommandRejected, GcsUiError
 from app.gcs_ui.gate import PageCommand, Unlocks, check_follow, parse_page_command, vehicle_request
 from app.gcs_ui.server import GcsUi, UiConfig
-from app.gcs_ui.vehicle import TrackInfo, VehicleSnapshot, VehicleWatch, key_for
+from app.gcs_ui.vehicle import TrackInfo, VehicleSnapshot, key_for
 from app.telemetry import open_session, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,6 +36,8 @@ ARTEFACTS = ROOT / "out" / "test-artefacts"
 TOKEN = "fly-safe-42"
 FRAME_W, FRAME_H = 640, 360
 CHROMIUM = "/usr/bin/chromium"
+#: Bounds a broken run only (2 busy cores can be slow); nothing asserts speed.
+PAGE_TIMEOUT_MS = 40000
 CHROMIUM_FLAGS = [
     "--headless",
     "--no-sandbox",
@@ -215,8 +217,7 @@ def _ui(vehicle: ScriptedVehicle, **kw: Any) -> Iterator[GcsUi]:
     zc = ZenohConfig(mode="peer", listen=(), connect=(f"tcp/127.0.0.1:{vehicle.port}",))
     session = open_session(zenoh_config(zc), "the test's ground station")
     config = UiConfig(vehicle=vehicle.vehicle, port=0, token=TOKEN, **kw)
-    ui = GcsUi(config, VehicleWatch(session, vehicle.vehicle, vehicle_timeout=config.vehicle_timeout,
-                                    viewer_lease=config.viewer_lease))
+    ui = GcsUi(config, session)
     ui.start()
     try:
         yield ui
@@ -349,6 +350,55 @@ def test_config_rejects_bad_values_by_name() -> None:
 
 
 # ------------------------------------------------------------------------------ server + real zenoh
+
+
+def test_liveness_epoch_and_leases_follow_the_injected_clock() -> None:
+    """VehicleWatch on real zenoh with a ManualClock: gone after the timeout, a new epoch on return,
+    the preview subscribed exactly while a lease is live."""
+    from app.gcs_ui.vehicle import VehicleWatch
+    from drivers.clock import ManualClock
+
+    port = free_port()
+    conf = {"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}, "connect": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+    vehicle_side = zenoh.open(zenoh.Config.from_json5(json.dumps(conf)))
+    gcs = open_session(zenoh_config(ZenohConfig(mode="peer", listen=(), connect=(f"tcp/127.0.0.1:{port}",))), "t")
+    clock = ManualClock(100.0)
+    watch = VehicleWatch(gcs, "v1", clock=clock, vehicle_timeout=3.0, viewer_lease=4.0)
+    preview = vehicle_side.declare_publisher(key_for("v1", "preview"))
+    watch.start()
+    try:
+        assert not watch.snapshot().alive and watch.snapshot().heard_age is None
+        status = {"state": "ENGAGED", "reason": "following", "width": 640, "height": 360}
+
+        def heard(n: int) -> bool:
+            vehicle_side.put(key_for("v1", "status"), json.dumps(status))
+            return watch.snapshot().status == status and watch.epoch().endswith(f"-{n}")
+
+        wait_until(lambda: heard(1), "the first status")
+        first = watch.snapshot()
+        assert first.alive and first.frame_size == (640, 360) and first.state == "ENGAGED"
+        clock.advance(3.5)
+        assert not watch.snapshot().alive and watch.snapshot().heard_age == pytest.approx(3.5)
+        status = {"state": "LOST", "reason": "target lost"}
+        wait_until(lambda: heard(2), "the vehicle back, in a new epoch")
+        again = watch.snapshot()
+        assert again.alive and again.epoch != first.epoch
+        assert again.last_stop == "ENGAGED->LOST: target lost"
+
+        assert not _matching(preview)
+        watch.touch_viewer("page")
+        wait_until(lambda: _matching(preview), "the preview subscribed for a viewer")
+        clock.advance(3.0)
+        assert watch.expire_viewers() == 1 and _matching(preview)  # lease still live
+        clock.advance(1.5)
+        assert watch.expire_viewers() == 0
+        wait_until(lambda: not _matching(preview), "the preview unsubscribed when the lease ran out")
+        assert watch.snapshot().preview_subscribed is False
+    finally:
+        watch.stop()
+        gcs.close()
+        vehicle_side.close()
 
 
 def test_bad_commands_get_a_reason_and_never_reach_the_vehicle(vehicle: ScriptedVehicle, ui: GcsUi) -> None:
@@ -509,40 +559,39 @@ def test_browser_watch_draw_follow_and_stop(vehicle: ScriptedVehicle, ui: GcsUi,
     ARTEFACTS.mkdir(parents=True, exist_ok=True)
     # bypass_csp: the page forbids eval, which Playwright needs for its own probes (not the page)
     page = browser.new_page(viewport={"width": 1100, "height": 620}, bypass_csp=True)
+    page.set_default_timeout(PAGE_TIMEOUT_MS)
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(ui.url)
 
     # live frames arrive (and only now does the vehicle encode previews)
-    page.wait_for_function("tu3.frames >= 5", timeout=20000)
+    page.wait_for_function("tu3.frames >= 5")
     assert vehicle.watched and vehicle.previews_sent >= 5
-    page.wait_for_function("tu3.state && tu3.state.alive && tu3.state.state === 'IDLE'", timeout=20000)
+    page.wait_for_function("tu3.state && tu3.state.alive && tu3.state.state === 'IDLE'")
 
     # a locked page cannot command
     _drag(page, vehicle.target_box())
-    page.wait_for_function("document.getElementById('message').textContent.includes('view-only')", timeout=10000)
+    page.wait_for_function("document.getElementById('message').textContent.includes('view-only')")
     assert vehicle.commands == []
 
     page.fill("#token", "not-the-token")
     page.click("#unlock")
-    page.wait_for_function("document.getElementById('message').textContent.includes('wrong token')", timeout=10000)
+    page.wait_for_function("document.getElementById('message').textContent.includes('wrong token')")
     page.fill("#token", TOKEN)
     page.click("#unlock")
-    page.wait_for_function("tu3.unlocked", timeout=10000)
+    page.wait_for_function("tu3.unlocked")
 
     # a zero-size drag is a click on a point: off the target, the vehicle rejects it and the page says why
     x0, y0 = page.evaluate("() => tu3.frameToClient(20, 20)")
     page.mouse.click(x0, y0)
-    page.wait_for_function("document.getElementById('message').textContent.includes('no target under')",
-                           timeout=10000)
+    page.wait_for_function("document.getElementById('message').textContent.includes('no target under')")
     assert page.get_attribute("#message", "class") == "message rejected"
 
     # draw a box on the target: the vehicle engages and the page shows it
     _drag(page, vehicle.target_box())
-    page.wait_for_function("document.getElementById('message').textContent.includes('follow accepted')",
-                           timeout=10000)
+    page.wait_for_function("document.getElementById('message').textContent.includes('follow accepted')")
     assert "bbox" in vehicle.commands[-1]
-    page.wait_for_function("tu3.state.state === 'ENGAGED' && tu3.state.track.box", timeout=10000)
+    page.wait_for_function("tu3.state.state === 'ENGAGED' && tu3.state.track.box")
     assert page.inner_text("#state") == "ENGAGED"
 
     # the drawn box follows the target: it moves, it is drawn in the ENGAGED colour where the track says
@@ -572,22 +621,22 @@ def test_browser_watch_draw_follow_and_stop(vehicle: ScriptedVehicle, ui: GcsUi,
     # a second viewer watches the same follow but, not unlocked, cannot stop or redirect it
     n = len(vehicle.commands)
     other = browser.new_page(viewport={"width": 900, "height": 560}, bypass_csp=True)
+    other.set_default_timeout(PAGE_TIMEOUT_MS)
     other.goto(ui.url)
-    other.wait_for_function("tu3.frames >= 3 && tu3.state && tu3.state.state === 'ENGAGED'", timeout=20000)
+    other.wait_for_function("tu3.frames >= 3 && tu3.state && tu3.state.state === 'ENGAGED'")
     assert other.is_disabled("#stop")
     other.keyboard.press("Escape")
     _drag(other, (100, 100, 60, 60))
-    other.wait_for_function("document.getElementById('message').textContent.includes('view-only')", timeout=10000)
+    other.wait_for_function("document.getElementById('message').textContent.includes('view-only')")
     assert api(ui, "/api/state")["viewers"] == 2
     other.close()
     assert len(vehicle.commands) == n and vehicle.state == "ENGAGED"
 
     # Stop: the vehicle disengages, the page shows why
     page.click("#stop")
-    page.wait_for_function("tu3.state.state === 'IDLE'", timeout=10000)
+    page.wait_for_function("tu3.state.state === 'IDLE'")
     assert vehicle.commands[-1]["cmd"] == "stop"
-    page.wait_for_function("document.getElementById('last-stop').textContent.includes('stop from the ground')",
-                           timeout=10000)
+    page.wait_for_function("document.getElementById('last-stop').textContent.includes('stop from the ground')")
     assert "stop accepted" in page.inner_text("#message")
     shot = ARTEFACTS / "gcs_ui_stopped.png"
     page.screenshot(path=str(shot))
@@ -596,11 +645,10 @@ def test_browser_watch_draw_follow_and_stop(vehicle: ScriptedVehicle, ui: GcsUi,
     # the vehicle vanishes: a banner says so, and no follow is sent
     n = len(vehicle.commands)
     vehicle.stop()
-    page.wait_for_function("!document.getElementById('banner').classList.contains('hidden')", timeout=20000)
+    page.wait_for_function("!document.getElementById('banner').classList.contains('hidden')")
     assert "no data from vehicle tu3-test" in page.inner_text("#banner")
     _drag(page, (200, 100, 80, 80))
-    page.wait_for_function("document.getElementById('message').textContent.includes('not heard for')",
-                           timeout=10000)
+    page.wait_for_function("document.getElementById('message').textContent.includes('not heard for')")
     assert len(vehicle.commands) == n
     shot = ARTEFACTS / "gcs_ui_vehicle_gone.png"
     page.screenshot(path=str(shot))
@@ -753,19 +801,19 @@ def test_browser_against_the_harness_vehicle(harness: HarnessVehicle, browser: A
     zc = ZenohConfig(mode="peer", listen=(), connect=(f"tcp/127.0.0.1:{harness.port}",))
     session = open_session(zenoh_config(zc), "the test's ground station")
     config = UiConfig(vehicle=harness.vehicle, port=0, token=TOKEN)
-    ui = GcsUi(config, VehicleWatch(session, harness.vehicle))
+    ui = GcsUi(config, session)
     ui.start()
     try:
         assert harness.telemetry.previews == 0  # nobody watching: no JPEG encoded on the vehicle
         page = browser.new_page(viewport={"width": 1100, "height": 620}, bypass_csp=True)
+        page.set_default_timeout(PAGE_TIMEOUT_MS)
         page.goto(ui.url)
-        page.wait_for_function("tu3.frames >= 5 && tu3.state && tu3.state.alive && tu3.state.frame_size",
-                               timeout=30000)
+        page.wait_for_function("tu3.frames >= 5 && tu3.state && tu3.state.alive && tu3.state.frame_size")
         assert harness.telemetry.previews >= 5
         assert page.evaluate("tu3.state.frame_size") == [FRAME_W, FRAME_H]
         page.fill("#token", TOKEN)
         page.click("#unlock")
-        page.wait_for_function("tu3.unlocked", timeout=10000)
+        page.wait_for_function("tu3.unlocked")
 
         def truth_on_screen() -> Any:  # what the operator sees: the scene's truth for the picture shown
             truth = harness.camera.truths.get(page.evaluate("tu3.pictureTrack && tu3.pictureTrack.seq"))
@@ -774,12 +822,10 @@ def test_browser_against_the_harness_vehicle(harness: HarnessVehicle, browser: A
         truth = wait_until(truth_on_screen, "a picture with the target in view")
         n_setpoints = len(harness.mock.setpoints)
         _drag(page, truth.target.box, margin=8)
-        page.wait_for_function("document.getElementById('message').textContent.includes('follow accepted')",
-                               timeout=10000)
+        page.wait_for_function("document.getElementById('message').textContent.includes('follow accepted')")
         wait_until(lambda: harness.pipeline.state in (SafetyState.ENGAGED, SafetyState.COASTING),
                    "the pipeline follows")
-        page.wait_for_function("['ENGAGED', 'COASTING'].includes(tu3.state.state) && tu3.state.track.box",
-                               timeout=10000)
+        page.wait_for_function("['ENGAGED', 'COASTING'].includes(tu3.state.state) && tu3.state.track.box")
         # the vehicle is being commanded, and the page's box is the one the tracker reported for that frame
         wait_until(lambda: len(harness.mock.setpoints) > n_setpoints + 10, "setpoints reach the mock vehicle")
         boxes = []
@@ -796,10 +842,9 @@ def test_browser_against_the_harness_vehicle(harness: HarnessVehicle, browser: A
         print(f"screenshot: {shot}")
 
         page.click("#stop")
-        page.wait_for_function("tu3.state.state === 'IDLE'", timeout=10000)
+        page.wait_for_function("tu3.state.state === 'IDLE'")
         assert harness.pipeline.state is SafetyState.IDLE
-        page.wait_for_function("document.getElementById('last-stop').textContent.includes('stop from zenoh')",
-                               timeout=10000)
+        page.wait_for_function("document.getElementById('last-stop').textContent.includes('stop from zenoh')")
         shot = ARTEFACTS / "gcs_ui_harness_stopped.png"
         page.screenshot(path=str(shot))
         print(f"screenshot: {shot}")

@@ -36,7 +36,6 @@ def run_ui(args: argparse.Namespace) -> int:
     from app.errors import AppError
     from app.gcs_ui.errors import GcsUiError
     from app.gcs_ui.server import GcsUi, UiConfig
-    from app.gcs_ui.vehicle import VehicleWatch
     from app.telemetry import open_session, zenoh_config
 
     token = args.token or os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(6)
@@ -53,7 +52,7 @@ def run_ui(args: argparse.Namespace) -> int:
     except AppError as exc:
         print(f"tu3-follow gcs ui: {exc}")
         return 1
-    ui = GcsUi(config, VehicleWatch(session, config.vehicle, vehicle_timeout=config.vehicle_timeout))
+    ui = GcsUi(config, session)
     done = threading.Event()
     previous = {s: signal.signal(s, lambda *_: done.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

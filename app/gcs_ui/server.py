@@ -29,9 +29,12 @@ from importlib import resources
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+import zenoh
+
 from app.gcs_ui.errors import CommandRejected, GcsUiError, VehicleUnreachable
 from app.gcs_ui.gate import Unlocks, check_follow, parse_page_command, vehicle_request
 from app.gcs_ui.vehicle import VehicleWatch, check_vehicle_id
+from drivers.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +61,7 @@ SECURITY_HEADERS = {
 class UiConfig:
     """How the web view serves and how strict it is. Times in seconds."""
 
-    vehicle: str = "tu3"
+    vehicle: str = "tu3-01"
     host: str = "127.0.0.1"
     port: int = 8080
     token: str = ""  # unlocks a page for commands
@@ -86,12 +89,19 @@ def _static(name: str) -> bytes:
 class GcsUi:
     """The web view for one vehicle: `start()` serves in a thread, `stop()` shuts down and joins.
 
-    `watch` is a VehicleWatch on a zenoh session the caller owns; GcsUi starts and stops it.
+    `session` is an open zenoh session the caller owns (and closes after `stop()`).
     """
 
-    def __init__(self, config: UiConfig, watch: VehicleWatch) -> None:
+    def __init__(self, config: UiConfig, session: zenoh.Session, clock: Clock | None = None) -> None:
         self.config = config
-        self.watch = watch
+        self.watch = VehicleWatch(
+            session,
+            config.vehicle,
+            clock=clock,
+            vehicle_timeout=config.vehicle_timeout,
+            viewer_lease=config.viewer_lease,
+            command_timeout=config.command_timeout,
+        )
         self.unlocks = Unlocks(config.token)
         self._httpd: ThreadingHTTPServer | None = None
         self._threads: list[threading.Thread] = []
@@ -114,8 +124,12 @@ class GcsUi:
         except OSError as exc:
             raise GcsUiError(f"cannot listen on {self.config.host}:{self.config.port}: {exc}") from exc
         httpd.daemon_threads = True
+        try:
+            self.watch.start()
+        except Exception:
+            httpd.server_close()
+            raise
         self._httpd = httpd
-        self.watch.start()
         self._stopping.clear()
         self._threads = [
             threading.Thread(target=httpd.serve_forever, kwargs={"poll_interval": 0.2}, name="gcs-ui-http"),
