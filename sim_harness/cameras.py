@@ -78,6 +78,7 @@ class _ClockedSource:
         self._last_frame_t = -math.inf
         self.truths: dict[int, FrameTruth] = {}
         self.last_image: np.ndarray | None = None  # the newest delivered image (for overlays)
+        self._last_truth: FrameTruth | None = None
 
     # -------------------------------------------------------------- FrameSource
     def open(self) -> None:
@@ -117,6 +118,7 @@ class _ClockedSource:
             return None
         image, truth = produced
         self.truths[self._seq] = truth
+        self._last_truth = truth
         self.last_image = image
         self._frames += 1
         self._last_frame_t = now
@@ -138,7 +140,8 @@ class _ClockedSource:
 
     @property
     def last_truth(self) -> FrameTruth | None:
-        return self.truths.get(self._seq) if self._seq in self.truths else None
+        """Truth of the newest delivered frame (set after the frame is complete: safe from another thread)."""
+        return self._last_truth
 
 
 class ProceduralCamera(_ClockedSource):

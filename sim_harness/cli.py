@@ -16,7 +16,6 @@ import argparse
 import json
 import logging
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -125,9 +124,7 @@ def run(args: argparse.Namespace) -> int:
             names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
             scenarios = [get_scenario(n) for n in names]
             if args.duration is not None:
-                scenarios = [replace(s, duration=args.duration, events=tuple(e for e in s.events
-                                                                            if e.t <= args.duration))
-                             for s in scenarios]
+                scenarios = [s.shortened(args.duration) for s in scenarios]
         else:
             print("tu3-follow sim: give --demo, --scenario NAME, --footage DIR or --list", file=sys.stderr)
             return 2
@@ -162,8 +159,7 @@ def _demo(args: argparse.Namespace, options: Any) -> int:
     else:
         print(f"(no shared clip at {clip}: procedural scene only)")
     if args.duration is not None:
-        flights = [replace(s, duration=args.duration, events=tuple(e for e in s.events if e.t <= args.duration))
-                   for s in flights]
+        flights = [s.shortened(args.duration) for s in flights]
     reports = []
     for sc in flights:
         print(f"== {sc.name}: {sc.description}")

@@ -38,6 +38,7 @@ from drivers.clock import Clock, ManualClock, MonotonicClock
 from drivers.mavlink_link import LinkConfig, MavLink
 from drivers.vehicle import TrackCommand, TrackCommandKind
 from sim_harness.cameras import Footage, FootageCamera, FrameTruth, ProceduralCamera, _ClockedSource
+from sim_harness.faults import FaultInjector
 from sim_harness.mock_vehicle import MockVehicle, MockVehicleConfig, SetpointRecord, VehicleSnapshot
 from sim_harness.scenarios import Event, Scenario
 from sim_harness.scene import CameraModel, Pose, SceneRenderer
@@ -171,7 +172,7 @@ class ClosedLoop:
         self.vehicle = MockVehicle(MockVehicleConfig(), self.clock)
         self.link: MavLink | None = None
         self.pipeline: FollowPipeline | None = None
-        self._pending: list[tuple[float, Callable[[], None]]] = []
+        self.faults: FaultInjector | None = None
         self._spam_until = -math.inf
         self._offsets = (0, 0)
 
@@ -191,7 +192,8 @@ class ClosedLoop:
                     bw, bh = footage.boxes[0][2:]
                     size = math.sqrt((bw / vw) * (bh / vh))
             return cam, model or CameraModel(), size
-        assert sc.scene is not None  # noqa: S101 - Scenario.__post_init__ guarantees scene or footage
+        if sc.scene is None:
+            raise SimError(f"{sc.name}: no scene and no footage")
         model = CameraModel(self.options.width, self.options.height, 65.0, sc.mount_pitch_deg)
         renderer = SceneRenderer(sc.scene(), model)
         start_pose = Pose(down=-sc.altitude)
@@ -207,7 +209,7 @@ class ClosedLoop:
         The mock (udpin) can only answer once the link's first packet has told it where the link is;
         that wait is in real time with the clock stopped, so every run starts at the same clock time.
         """
-        assert self.link is not None  # noqa: S101 - set in run()
+        link = self._link()
         deadline = time.monotonic() + 10.0
         while self.vehicle.received_count == 0:
             self.vehicle.wait(0.05)
@@ -217,7 +219,7 @@ class ClosedLoop:
         self._offsets = (0, 0)
         self._settle()
         for _ in range(200):  # 10 s of simulated time at most
-            st = self.link.state
+            st = link.state
             if st.heartbeats > 0 and math.isfinite(st.t_attitude):
                 return
             self._advance(0.05)
@@ -225,10 +227,10 @@ class ClosedLoop:
 
     def _settle(self) -> None:
         """Let both ends go quiet, then note how far apart their message counters are."""
-        assert self.link is not None  # noqa: S101 - set in run()
+        link = self._link()
         time.sleep(0.1)
         self.vehicle.pump()
-        stats = self.link.stats
+        stats = link.stats
         self._offsets = (self.vehicle.sent_count - stats.messages_in, stats.messages_out - self.vehicle.received_count)
 
     def _advance(self, dt: float) -> None:
@@ -242,9 +244,9 @@ class ClosedLoop:
 
     def _await_guided(self) -> None:
         """After the pilot's preflight, let time run until the app has heard GUIDED + armed (next heartbeat)."""
-        assert self.link is not None  # noqa: S101 - set in run()
+        link = self._link()
         for _ in range(200):
-            st = self.link.state
+            st = link.state
             if st.mode == "GUIDED" and st.armed:
                 return
             self._advance(0.05)
@@ -252,12 +254,13 @@ class ClosedLoop:
 
     def _sync(self, timeout: float = 0.5) -> bool:
         """Wait until each end has read everything the other sent (stepped mode)."""
-        if self.link is None or self.options.realtime:
+        link = self.link
+        if link is None or self.options.realtime:
             return True
         deadline = time.monotonic() + timeout
         while True:
             self.vehicle.pump()
-            stats = self.link.stats
+            stats = link.stats
             delivered_in = stats.messages_in + self._offsets[0] >= self.vehicle.sent_count
             delivered_out = self.vehicle.received_count + self._offsets[1] >= stats.messages_out
             if delivered_in and delivered_out:
@@ -272,6 +275,21 @@ class ClosedLoop:
                 time.sleep(0.0002)
 
     # ------------------------------------------------------------------ events
+    def _faults(self) -> FaultInjector:
+        if self.faults is None:
+            raise SimError("closed loop not set up (call run())")
+        return self.faults
+
+    def _pipe(self) -> FollowPipeline:
+        if self.pipeline is None:
+            raise SimError("closed loop not set up (call run())")
+        return self.pipeline
+
+    def _link(self) -> MavLink:
+        if self.link is None:
+            raise SimError("closed loop not set up (call run())")
+        return self.link
+
     def _now(self) -> float:
         return self.clock.now()
 
@@ -287,7 +305,7 @@ class ClosedLoop:
         return TrackCommand(TrackCommandKind.RECTANGLE, x1, y1, x2, y2, source="zenoh")
 
     def _apply(self, ev: Event, camera: _ClockedSource, result: SimResult) -> None:
-        assert self.pipeline is not None  # noqa: S101 - set in run()
+        pipeline = self._pipe()
         now = self._now()
         kind = ev.kind
         accepted: bool | None = None
@@ -297,28 +315,19 @@ class ClosedLoop:
             if cmd is None:
                 accepted, detail = False, "no target in view to draw a box around"
             else:
-                accepted, detail = self.pipeline.engage(cmd)
+                accepted, detail = pipeline.engage(cmd)
         elif kind == "stop":
-            accepted, detail = self.pipeline.engage(TrackCommand(TrackCommandKind.STOP, source="zenoh"))
+            accepted, detail = pipeline.engage(TrackCommand(TrackCommandKind.STOP, source="zenoh"))
         elif kind == "pilot_mode":
-            self.vehicle.pilot_set_mode(str(ev.arg))
-            detail = f"pilot: {ev.arg}"
+            detail = self._faults().pilot_mode(str(ev.arg))
         elif kind == "camera_freeze":
-            camera.freeze(now, ev.duration)
-            detail = f"camera frozen {ev.duration:g} s"
+            detail = self._faults().camera_freeze(ev.duration)
         elif kind == "camera_drop":
-            every = int(ev.arg) if isinstance(ev.arg, int | float) else 2
-            camera.drop(now, ev.duration, every)
-            detail = f"camera keeps 1 of {every} frames for {ev.duration:g} s"
+            detail = self._faults().camera_drop(ev.duration, int(ev.arg) if isinstance(ev.arg, int | float) else 2)
         elif kind == "link_drop":
-            self.vehicle.set_link_down(True)
-            self._pending.append((now + ev.duration, lambda: self.vehicle.set_link_down(False)))
-            detail = f"link down {ev.duration:g} s"
+            detail = self._faults().link_drop(ev.duration)
         elif kind == "reboot":
-            self.vehicle.reboot()
-            self.vehicle.set_link_down(True)
-            self._pending.append((now + ev.duration, lambda: self.vehicle.set_link_down(False)))
-            detail = f"autopilot reboot, silent {ev.duration:g} s"
+            detail = self._faults().reboot(ev.duration)
         elif kind == "gcs_spam":
             self._spam_until = now + ev.duration
             detail = f"command spam for {ev.duration:g} s"
@@ -332,15 +341,15 @@ class ClosedLoop:
         result.events.append(AppliedEvent(now, kind, detail, accepted))
 
     def _spam(self, camera: _ClockedSource) -> None:
-        assert self.pipeline is not None  # noqa: S101 - set in run()
+        pipeline = self._pipe()
         cmd = self._engage_command(camera)
         for _ in range(5):
             if cmd is not None:
-                self.pipeline.engage(cmd)
-            self.pipeline.set_value("controller.yaw_kp", 1.5)
+                pipeline.engage(cmd)
+            pipeline.set_value("controller.yaw_kp", 1.5)
 
     def _send_malformed(self, result: SimResult) -> None:
-        assert self.pipeline is not None  # noqa: S101 - set in run()
+        pipeline = self._pipe()
         nan = float("nan")
         rect, point = TrackCommandKind.RECTANGLE, TrackCommandKind.POINT
         bad = {
@@ -353,11 +362,11 @@ class ClosedLoop:
             "point with inf": TrackCommand(point, float("inf"), 0.5),
         }
         for what, cmd in bad.items():
-            ok, why = self.pipeline.engage(cmd)
+            ok, why = pipeline.engage(cmd)
             result.malformed.append((what, ok, why))
         for key, value in (("controller.max_yaw_rate", 99.0), ("controller.nonsense", 1), ("safety.min_score", -1),
                            ("machine.link", "tcp:evil:1"), ("controller.yaw_kp", "fast")):
-            ok, why = self.pipeline.set_value(key, value)
+            ok, why = pipeline.set_value(key, value)
             result.malformed.append((f"set {key}={value!r}", ok, why))
 
     # ------------------------------------------------------------------ run
@@ -365,6 +374,7 @@ class ClosedLoop:
         sc, opt = self.scenario, self.options
         self.vehicle.open()
         camera, model, size = self._make_camera()
+        self.faults = FaultInjector(self.vehicle, camera, self.clock)
         base = load_config(opt.config_path)
         cfg = sim_config(base, model, size)
         tracker, tracker_name, note = build_sim_tracker(opt, camera)
@@ -411,9 +421,7 @@ class ClosedLoop:
     def _tick(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord], done: int) -> int:
         """Events and pending actions due now; returns the number of scenario events applied so far."""
         now = self._now()
-        for due in [p for p in self._pending if p[0] <= now + 1e-9]:
-            self._pending.remove(due)
-            due[1]()
+        self._faults().tick()
         for ev in self._due_events(now - result.t_start, done):
             self._apply(ev, camera, result)
             done += 1
@@ -431,7 +439,10 @@ class ClosedLoop:
             hook(camera.last_image, record, truth, snap, self._now() - result.t_start)
 
     def _run_stepped(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord]) -> None:
-        assert isinstance(self.clock, ManualClock) and self.pipeline is not None  # noqa: S101
+        pipeline = self._pipe()
+        clock = self.clock
+        if not isinstance(clock, ManualClock):
+            raise SimError("stepped mode needs a ManualClock")
         period = 1.0 / self.scenario.fps
         ticks = int(round(self.scenario.duration / period))
         done = 0
@@ -440,12 +451,12 @@ class ClosedLoop:
             for _ in range(ticks):
                 # Events first: the pipeline's engage needs the frame the operator looked at (previous tick).
                 done = self._tick(camera, result, records, done)
-                self.clock.advance(period)
+                clock.advance(period)
                 self.vehicle.update()
                 if not self._sync():
                     result.sync_timeouts += 1
                 n_before = len(records)
-                self.pipeline.step()
+                pipeline.step()
                 if not self._sync():
                     result.sync_timeouts += 1
                 self._hooks(camera, records[-1] if len(records) > n_before else None, result)
@@ -458,9 +469,9 @@ class ClosedLoop:
                 bar.close()
 
     def _run_realtime(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord]) -> None:
-        assert self.pipeline is not None  # noqa: S101
+        pipeline = self._pipe()
         self.vehicle.start()
-        self.pipeline.start()
+        pipeline.start()
         done = 0
         bar = _progress(int(self.scenario.duration * 10), f"sim {self.scenario.name} (real time)",
                         self.options.progress)

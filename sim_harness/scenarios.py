@@ -12,7 +12,7 @@ Event times are seconds of scenario time (0 = the vehicle is airborne in GUIDED 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -99,6 +99,18 @@ class Scenario:
         for ev in self.events:
             if ev.t > self.duration:
                 raise ScenarioError(f"{self.name}: event {ev.kind} at {ev.t} s is after the end ({self.duration} s)")
+
+    def shortened(self, duration: float) -> Scenario:
+        """The same flight cut to `duration` s; expectations about events that no longer happen are dropped."""
+        kept = tuple(e for e in self.events if e.t <= duration)
+        exp = self.expect
+        if len(kept) < len(self.events):
+            kinds = {e.kind for e in kept}
+            exp = replace(exp, reactions=tuple(r for r in exp.reactions if r.kind in kinds), final_states=None,
+                          malformed_refused=exp.malformed_refused and "malformed" in kinds)
+        scale = min(1.0, duration / self.duration) if self.duration > 0 else 1.0
+        exp = replace(exp, min_setpoints=int(exp.min_setpoints * scale))
+        return replace(self, duration=duration, events=kept, expect=exp)
 
     def run(self, options: RunOptions | None = None, **hooks: Any) -> SimResult:
         """Fly the scenario with the real app against the mock vehicle (see `sim_harness.runner.run`)."""
