@@ -443,3 +443,21 @@ def test_clamp_bounds_every_field() -> None:
 def test_safety_config_replace_keeps_types() -> None:
     s = replace(SafetyConfig(), min_score=0.7)
     assert s.min_score == 0.7
+
+
+def test_attitude_rates_from_the_autopilot_feed_the_rate_compensation(rig: Rig) -> None:
+    """ATTITUDE.yawspeed from the copter reaches the controller: a still target in the image while the
+    vehicle turns clockwise means the target moves clockwise in the world, so the command grows."""
+    rig.engage_right()
+
+    def sent(ticks: int, heartbeat: bool) -> list[VelocityYawRate]:
+        recs = [rig.tick(heartbeat=heartbeat) for _ in range(ticks)]
+        return [r.setpoint for r in recs if r is not None and isinstance(r.setpoint, VelocityYawRate)]
+
+    still = sent(20, True)
+    rig.sync_vehicle(yaw_rate=0.3)
+    turning = sent(20, False)
+    assert rig.link.state.yaw_rate == pytest.approx(0.3)
+    kd, limit = AppConfig().controller.yaw_kd, AppConfig().controller.max_yaw_rate
+    assert turning[-1].yaw_rate == pytest.approx(min(still[-1].yaw_rate + kd * 0.3, limit), abs=1e-6)
+    assert turning[-1].yaw_rate > still[-1].yaw_rate
