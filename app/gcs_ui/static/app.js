@@ -177,6 +177,7 @@
       lat === null || lat === undefined ? "" : lat < 0.15 ? "ok" : "warn");
     pill("h-preview", `preview ${fmt(s.preview_fps, 1)} fps`, s.preview_age !== null && s.preview_age < 2 ? "ok" : "warn");
     pill("h-viewers", `viewers ${s.viewers}`);
+    if (!s.alive) for (const id of ["h-fps", "h-latency", "h-preview"]) $(id).className = "pill stale";
     const stateEl = $("state");
     stateEl.textContent = s.state || "—";
     stateEl.className = "state " + (s.state || "");
