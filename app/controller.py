@@ -26,8 +26,9 @@ from app.config import ControllerConfig
 from app.records import ControlOutput, TargetEstimate
 from drivers.vehicle import AttitudeTarget, GimbalPitchYaw, VehicleState, VelocityYawRate
 
-#: Longest time step the acceleration limits integrate over (a stalled pipeline must not unlock a jump).
-MAX_DT = 0.5
+#: Longest time step the acceleration limits integrate over: after a stall or a stop the commands ramp
+#: up again over several frames instead of jumping (at 5 fps and below the ramp is slower than set).
+MAX_DT = 0.2
 
 
 @dataclass(frozen=True, slots=True)

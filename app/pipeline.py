@@ -37,6 +37,9 @@ log = logging.getLogger(__name__)
 
 Sink = Callable[[CycleRecord], None]
 
+#: Pause after a failed cycle before the next try (seconds, real time).
+ERROR_BACKOFF = 0.5
+
 
 class LinkProtocol(Protocol):
     """The parts of `drivers.mavlink_link.MavLink` the pipeline uses."""
@@ -298,6 +301,8 @@ class FollowPipeline:
             if decision.transition is None and not decision.stop_sent:
                 decision = self._command_decision
             self._command_decision = None
+        if decision.stop_sent:  # the vehicle was told zero: the next command ramps up from zero again
+            self.controller.reset(now)
         if self._tracking and not self.supervisor.engaged:
             self._tracking = False
             self._last_result = None
@@ -445,6 +450,7 @@ class FollowPipeline:
                 with self._step_lock:
                     self.supervisor.disengage("internal error in the pipeline (see log)")
                     self._tracking = False
-                record = None
+                self._stop.wait(ERROR_BACKOFF)  # a persistent fault (camera gone) must not flood the log
+                continue
             if record is None or record.seq is None:
                 self._stop.wait(idle_wait)

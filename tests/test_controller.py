@@ -61,7 +61,7 @@ def test_acceleration_limits_ramp_from_rest() -> None:
 
 def test_a_stalled_pipeline_does_not_unlock_a_jump() -> None:
     out, _ = step(CFG, est(bearing=1.0), STILL, 100.0, ControllerState(t=0.0))
-    assert out.motion.yaw_rate <= CFG.max_yaw_accel * 0.5 + 1e-9  # dt capped at 0.5 s
+    assert out.motion.yaw_rate <= CFG.max_yaw_accel * 0.2 + 1e-9  # dt capped at 0.2 s
 
 
 def test_rate_compensation_removes_the_loops_own_rotation() -> None:

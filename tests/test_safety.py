@@ -300,6 +300,10 @@ def test_target_left_of_centre_turns_counter_clockwise(rig: Rig) -> None:
 
 def test_stale_frames_stop_within_one_frame_period_plus_max_age(rig: Rig) -> None:
     rig.engage_right()
+    rig.tracker.box = (440.0, 110.0, 30.0, 60.0)  # far right: the yaw command sits at its limit
+    for _ in range(15):
+        rig.tick()
+    assert rig.records[-1].state is SafetyState.ENGAGED
     rig.source.stall = True
     t0 = rig.clock.now()
     _, rec = run_until_stopped(rig, 60)
@@ -307,10 +311,13 @@ def test_stale_frames_stop_within_one_frame_period_plus_max_age(rig: Rig) -> Non
     assert rec.stop_sent
     assert rec.t - t0 <= DT + AppConfig().safety.max_frame_age + 1e-9
     assert_stopped(rig)
-    # frames come back: following resumes by itself (a stale camera is not a pilot decision)
+    # frames come back: following resumes by itself (a stale camera is not a pilot decision),
+    # ramping up from the zero it sent rather than jumping back to the old command
     rig.source.stall = False
     recs = [rig.tick() for _ in range(3)]
     assert recs[-1] is not None and recs[-1].state is SafetyState.ENGAGED
+    first = next(r.setpoint for r in recs if r is not None and r.setpoint is not None)
+    assert isinstance(first, VelocityYawRate) and first.yaw_rate <= AppConfig().controller.max_yaw_accel * 0.2 + 1e-9
 
 
 def test_low_objectness_coasts_then_stops_after_the_grace(rig: Rig) -> None:
