@@ -181,6 +181,13 @@ class ReplayLink:
         self.peeking = False
 
     def begin(self, step: int, entries: list[Any] | None) -> None:
+        from app.recorder import state_from_dict
+
+        # Reads of the previous step the replay did not repeat (e.g. a command check made between
+        # steps in a stepped flight) still moved the "previous state" the next entries refer to.
+        for entry in self._entries[self._i:]:
+            if entry is not None:
+                self._current = state_from_dict(entry)
         self.step = step
         self._entries = entries or []
         self._i = 0
