@@ -88,6 +88,8 @@ _STREAM_GROUPS: dict[int, tuple[str, ...]] = {
 _STREAM_GROUPS[mav.MAV_DATA_STREAM_ALL] = tuple(n for names in _STREAM_GROUPS.values() for n in names)
 
 _EARTH_RADIUS = 6378137.0
+#: (system, component) of the ground station whose commands the mock forwards (QGroundControl's defaults).
+GCS_SOURCE = (255, 190)
 
 
 class MockVehicleError(Exception):
@@ -196,6 +198,7 @@ class MockVehicle:
         self._sent = 0  # messages that left the socket (to at least one client)
         self._received = 0  # messages parsed, including those discarded while the link is down
         self._heartbeats: list[tuple[float, str, bool]] = []  # (t, mode, armed) of every heartbeat sent
+        self._gcs_acks: list[tuple[float, int, int]] = []  # (t, command, result) of acks to forwarded commands
         self._boot(first=True)
 
     # ----------------------------------------------------------------- lifecycle
@@ -361,6 +364,30 @@ class MockVehicle:
             self._guided = {"kind": "hold"}
             self._hold_alt = altitude
 
+    def forward_gcs_command(self, command: int, params: tuple[float, ...], target_component: int = 100) -> None:
+        """Route a ground station's COMMAND_LONG to a component behind us (the app's camera, compid 100).
+
+        ArduPilot forwards packets between its links unchanged, so the app sees the GCS's own
+        system/component ids (GCS_SOURCE), exactly as when QGroundControl sends TRACK_RECTANGLE.
+        """
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        with self._lock:
+            if self._conn is None:
+                raise MockVehicleError("mock vehicle is not open")
+            m = self._conn.mav
+            old = (m.srcSystem, m.srcComponent)
+            m.srcSystem, m.srcComponent = GCS_SOURCE
+            try:
+                self._send(m.command_long_encode(self.config.system_id, target_component, command, 0, *p[:7]))
+            finally:
+                m.srcSystem, m.srcComponent = old
+
+    @property
+    def gcs_acks(self) -> list[tuple[float, int, int]]:
+        """(t, command, MAV_RESULT) of every COMMAND_ACK that came back for a forwarded GCS command."""
+        with self._lock:
+            return list(self._gcs_acks)
+
     # ----------------------------------------------------------------- the main step
     def update(self) -> None:
         """Receive everything pending, advance the dynamics to clock.now(), send telemetry that is due."""
@@ -499,6 +526,7 @@ class MockVehicle:
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
+            "COMMAND_ACK": self._on_command_ack,
         }.get(mtype)
         if handler is not None:
             handler(msg)
@@ -667,6 +695,11 @@ class MockVehicle:
         if name in self._params and math.isfinite(msg.param_value):
             self._params[name] = float(msg.param_value)
             self._send_param(name, list(self._params).index(name))
+
+    def _on_command_ack(self, msg: Any) -> None:
+        # Acks to the ground-station commands we forwarded (ArduPilot routes them back to the GCS).
+        if msg.target_system == GCS_SOURCE[0]:
+            self._gcs_acks.append((self.clock.now(), int(msg.command), int(msg.result)))
 
     def _on_timesync(self, msg: Any) -> None:
         if msg.tc1 == 0:

@@ -46,6 +46,9 @@ from tracker.base import Box, Tracker, TrackerUnavailable, TrackResult, check_bo
 
 log = logging.getLogger(__name__)
 
+_TRACK_POINT = 2004  # MAV_CMD_CAMERA_TRACK_POINT
+_TRACK_RECTANGLE = 2005  # MAV_CMD_CAMERA_TRACK_RECTANGLE
+
 #: Tried in order when the asked-for tracker cannot be built here.
 FALLBACKS: tuple[str, ...] = ("bobby2", "nano", "csrt", "null")
 
@@ -90,6 +93,7 @@ class SimResult:
     truths: dict[int, FrameTruth] = field(default_factory=dict)
     setpoints: list[SetpointRecord] = field(default_factory=list)
     heartbeats: list[tuple[float, str, bool]] = field(default_factory=list)
+    vehicle_gcs_acks: list[tuple[float, int, int]] = field(default_factory=list)  # acks to forwarded GCS commands
     events: list[AppliedEvent] = field(default_factory=list)
     snapshots: list[VehicleSnapshot] = field(default_factory=list)
     malformed: list[tuple[str, bool, str]] = field(default_factory=list)  # (what, accepted, reason)
@@ -341,14 +345,18 @@ class ClosedLoop:
         result.events.append(AppliedEvent(now, kind, detail, accepted))
 
     def _spam(self, camera: _ClockedSource) -> None:
+        """Follow and set commands 5x per frame over zenoh's path, and one TRACK_RECTANGLE over MAVLink."""
         pipeline = self._pipe()
         cmd = self._engage_command(camera)
         for _ in range(5):
             if cmd is not None:
                 pipeline.engage(cmd)
             pipeline.set_value("controller.yaw_kp", 1.5)
+        if cmd is not None:
+            self.vehicle.forward_gcs_command(_TRACK_RECTANGLE, (cmd.x1, cmd.y1, cmd.x2, cmd.y2))
 
     def _send_malformed(self, result: SimResult) -> None:
+        """Garbage a ground station might send, by both command paths; every one must be refused."""
         pipeline = self._pipe()
         nan = float("nan")
         rect, point = TrackCommandKind.RECTANGLE, TrackCommandKind.POINT
@@ -368,6 +376,25 @@ class ClosedLoop:
                            ("machine.link", "tcp:evil:1"), ("controller.yaw_kp", "fast")):
             ok, why = pipeline.set_value(key, value)
             result.malformed.append((f"set {key}={value!r}", ok, why))
+        # The same kind of garbage as MAVLink camera commands, routed through the autopilot like QGC's.
+        mavlink_bad = (
+            ("MAVLink TRACK_RECTANGLE with NaN", _TRACK_RECTANGLE, (nan, 0.1, 0.5, 0.5)),
+            ("MAVLink TRACK_RECTANGLE outside 0..1", _TRACK_RECTANGLE, (0.2, 0.2, 1.7, 0.6)),
+            ("MAVLink TRACK_RECTANGLE x2 < x1", _TRACK_RECTANGLE, (0.6, 0.2, 0.3, 0.5)),
+            ("MAVLink TRACK_POINT outside 0..1", _TRACK_POINT, (-0.2, 0.5, 0.0)),
+            ("MAVLink unknown camera command 2099", 2099, (1.0, 2.0)),
+        )
+        n_acks = len(self.vehicle.gcs_acks)
+        for _, command, params in mavlink_bad:
+            self.vehicle.forward_gcs_command(command, params)
+        self._sync()
+        acks = self.vehicle.gcs_acks[n_acks:]
+        for i, (what, command, _) in enumerate(mavlink_bad):
+            if i < len(acks) and acks[i][1] == command:
+                res = acks[i][2]
+                result.malformed.append((what, res == 0, f"COMMAND_ACK result {res}"))
+            else:
+                result.malformed.append((what, True, "no COMMAND_ACK came back"))  # unanswered counts as a failure
 
     # ------------------------------------------------------------------ run
     def run(self) -> SimResult:
@@ -412,6 +439,7 @@ class ClosedLoop:
         result.truths = dict(camera.truths)
         result.setpoints = self.vehicle.setpoints
         result.heartbeats = self.vehicle.heartbeats_sent
+        result.vehicle_gcs_acks = self.vehicle.gcs_acks
         return result
 
     def _due_events(self, t_rel: float, done: int) -> list[Event]:

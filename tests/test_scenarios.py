@@ -50,6 +50,21 @@ def test_pilot_mode_change_is_seen_within_a_heartbeat_and_never_undone() -> None
     assert states_after_back == {SafetyState.IDLE}
 
 
+def test_ground_station_garbage_is_refused_on_both_command_paths() -> None:
+    scenario = get_scenario("gcs-spam")
+    result = scenario.run(FAST)
+    # The spam's TRACK_RECTANGLEs went through the mock "autopilot" to the app's camera component and were
+    # acknowledged ACCEPTED; the malformed ones came back DENIED/UNSUPPORTED and changed nothing.
+    acks = [res for _, cmd, res in result.vehicle_gcs_acks if cmd == 2005]
+    assert acks.count(0) >= 20
+    mavlink_bad = [m for m in result.malformed if m[0].startswith("MAVLink")]
+    assert len(mavlink_bad) == 5 and not any(ok for _, ok, _ in mavlink_bad)
+    assert all("COMMAND_ACK result" in why for _, _, why in mavlink_bad)
+    zenoh_bad = [m for m in result.malformed if not m[0].startswith("MAVLink")]
+    assert len(zenoh_bad) == 12 and not any(ok for _, ok, _ in zenoh_bad)
+    assert scenario.report(result).final_state == "ENGAGED"
+
+
 def test_stepped_runs_are_repeatable() -> None:
     sc = dataclasses.replace(get_scenario("follow"), duration=6.0)
     a, b = sc.run(FAST), sc.run(FAST)
