@@ -164,6 +164,84 @@ class TelemetryConfig:
     command_token: str = ""  # when set, every zenoh command must carry {"token": <this>}
 
 
+#: One line per key for the commented defaults file (`default_toml()`, app/default_config.toml).
+HELP: dict[str, str] = {
+    "machine.vehicle_id": "this vehicle's name on zenoh (tu3/<vehicle_id>/...): letters, digits, '-', '_'",
+    "machine.camera": "V4L2 device (/dev/video0, /dev/v4l/by-id/...), a video file or a GOT-10k image folder",
+    "machine.camera_width": "camera mode asked for, pixels",
+    "machine.camera_height": "camera mode asked for, pixels",
+    "machine.camera_fps": "camera frame rate asked for (also the pace of a file or folder source)",
+    "machine.link": "pymavlink URL of the autopilot: /dev/serial0:921600, udpin:0.0.0.0:14550, tcp:host:5760",
+    "machine.source_system": "our MAVLink system id: the autopilot's (a companion shares it)",
+    "machine.source_component": "our camera component id (100 = MAV_COMP_ID_CAMERA: QGC's tracking UI)",
+    "machine.onboard_component": "component id the setpoints come from (191 = MAV_COMP_ID_ONBOARD_COMPUTER)",
+    "machine.target_system": "the autopilot's system id",
+    "machine.target_component": "the autopilot's component id",
+    "machine.signing_key": "MAVLink 2 signing key file; \"\" = unsigned",
+    "machine.record_dir": "flight recordings go here; \"\" = do not record",
+    "machine.zenoh.mode": "peer (default), client (through a zenohd router) or router",
+    "machine.zenoh.listen": "endpoints this vehicle listens on; loopback only by default",
+    "machine.zenoh.connect": "endpoints to connect to, e.g. a router: [\"tcp/gcs-host:7447\"]",
+    "machine.zenoh.multicast_scouting": "find peers by UDP multicast (off: explicit endpoints only)",
+    "machine.zenoh.gossip_scouting": "learn of peers through a router",
+    "machine.zenoh.config_file": "a zenoh JSON5 file applied first (TLS: transport.link.tls.*, access_control)",
+    "tracker.name": "bobby2, bobby2-int8, bobby2-paper, nano, csrt, kcf, mil, mosse, medianflow, null",
+    "tracker.threads": "CPU threads for the tracker (1 is fastest on a shared 2-4 core Pi)",
+    "tracker.model": "BOBBY2 model stem (<stem>.exemplar.onnx, <stem>.track.onnx); \"\" = the packaged one",
+    "tracker.params": "BOBBY2 parameters (tracker/bobby2/params.py), e.g. { xi = 10, presence_threshold = 0.5 }",
+    "smoother.model": "Kalman motion model: cv (constant velocity, measured best) or ca (constant acceleration)",
+    "smoother.hfov_deg": "camera horizontal field of view, degrees (ELP 3.6 mm lens: 60-70)",
+    "smoother.vfov_deg": "vertical field of view, degrees; 0 = from hfov and the frame's aspect ratio",
+    "smoother.accel_noise": "process noise: acceleration variance of the target in the image, (1/s^2)^2",
+    "smoother.pos_noise": "tracker box centre noise, std dev in frame widths/heights",
+    "smoother.size_noise": "tracker box size noise, std dev",
+    "smoother.gate_sigma": "boxes farther than this many std devs from the prediction are rejected",
+    "smoother.reset_after_rejects": "after this many rejected boxes in a row, believe them (re-seed)",
+    "smoother.max_coast": "seconds the estimate stays valid without a measurement",
+    "smoother.latency_compensation": "predict the estimate from capture time to the time the setpoint goes out",
+    "controller.mode": "velocity (GUIDED velocity + yaw rate), attitude (pitch angle) or gimbal (gimbal pitch)",
+    "controller.yaw_kp": "yaw rate (rad/s) per rad of bearing",
+    "controller.yaw_kd": "yaw rate per rad/s of the target's angular rate",
+    "controller.yaw_deadband_deg": "bearing ignored around the image centre, degrees",
+    "controller.max_yaw_rate": "yaw rate limit, rad/s (positive = clockwise)",
+    "controller.max_yaw_accel": "yaw rate change limit, rad/s^2",
+    "controller.rate_compensation": "use the autopilot's attitude rates so the loop does not chase its own turn",
+    "controller.forward_source": "forward speed from size, elevation, both, or none (yaw only)",
+    "controller.target_size": "wanted apparent size sqrt(w*h) of the target, fraction of the frame",
+    "controller.size_kp": "forward speed (m/s) per unit of relative size error",
+    "controller.size_deadband": "relative size error ignored",
+    "controller.target_elevation_deg": "where the target should sit below the horizon, degrees (negative = below)",
+    "controller.elevation_kp": "forward speed (m/s) per rad of elevation error",
+    "controller.max_forward": "forward speed limit, m/s",
+    "controller.max_backward": "backward speed limit, m/s",
+    "controller.max_accel": "speed change limit, m/s^2",
+    "controller.camera_pitch_deg": "fixed camera mount tilt, degrees (+ = up)",
+    "controller.pitch_per_mps": "attitude mode: pitch (rad) per m/s of wanted speed",
+    "controller.max_pitch_deg": "attitude mode: pitch limit, degrees",
+    "controller.gimbal_kp": "gimbal mode: gimbal pitch rate (rad/s) per rad of elevation",
+    "controller.max_gimbal_rate": "gimbal mode: gimbal rate limit, rad/s",
+    "safety.expected_mode": "the only flight mode we command in (a pilot's switch away disengages at once)",
+    "safety.min_score": "tracker objectness needed to follow; below it we coast, then stop",
+    "safety.coast_time": "seconds of weak track we keep turning toward the prediction before stopping",
+    "safety.lost_timeout": "seconds in LOST/HOLD before the follow disengages",
+    "safety.max_frame_age": "frames older than this (seconds) stop commanding (HOLD)",
+    "safety.heartbeat_timeout": "seconds without an autopilot heartbeat before disengaging",
+    "safety.attitude_timeout": "attitude older than this (seconds) is not used for rate compensation",
+    "safety.gcs_timeout": "seconds without ground-station contact before gcs_loss_policy applies",
+    "safety.gcs_loss_policy": "ignore, hold (zero, resume when it is back) or disengage",
+    "safety.send_zero_on_stop": "send one explicit zero-velocity setpoint when stopping",
+    "safety.setpoint_rate_hz": "most setpoints per second sent to the autopilot",
+    "safety.point_box_size": "box side for a follow-a-point command, fraction of the frame height",
+    "telemetry.enabled": "zenoh telemetry and commands on/off",
+    "telemetry.status_hz": "status messages per second (plus one on every state change)",
+    "telemetry.track_every": "publish the track message every Nth cycle",
+    "telemetry.preview_hz": "preview JPEGs per second while someone watches; 0 = none",
+    "telemetry.preview_width": "preview width, pixels",
+    "telemetry.preview_quality": "preview JPEG quality 1-100",
+    "telemetry.command_token": "when set, zenoh commands must carry {\"token\": ...} with this value",
+}
+
+
 SECTIONS: dict[str, type] = {
     "machine": MachineConfig,
     "tracker": TrackerConfig,
@@ -355,6 +433,9 @@ def default_toml() -> str:
             if dataclasses.is_dataclass(v):
                 nested.append((f"{section}.{f.name}", v))
                 continue
+            note = HELP.get(f"{section}.{f.name}")
+            if note:
+                lines.append(f"# {note}")
             lines.append(f"{f.name} = {_toml_literal(v)}")
         lines.append("")
         for name, sub in nested:

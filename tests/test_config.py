@@ -21,8 +21,15 @@ def test_packaged_defaults_equal_the_dataclass_defaults() -> None:
     assert cfg.with_overrides(source="x") == AppConfig(source="x")
     # and the shipped file says exactly what the code's defaults are
     shipped = (Path(__file__).parents[1] / "app" / "default_config.toml").read_text()
-    body = "\n".join(ln for ln in shipped.splitlines() if not ln.startswith("#")).strip()
-    assert body == default_toml().strip()
+    assert shipped.strip().endswith(default_toml().strip())  # regenerate it from default_toml() when keys change
+
+
+def test_every_key_is_documented() -> None:
+    text = default_toml()
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if "=" in line and not line.startswith("#"):
+            assert lines[i - 1].startswith("# "), f"{line.split('=')[0].strip()}: no help line in app.config.HELP"
 
 
 def test_a_file_changes_only_what_it_lists(tmp_path: Path) -> None:
