@@ -181,6 +181,7 @@
     const stateEl = $("state");
     stateEl.textContent = s.state || "—";
     stateEl.className = "state " + (s.state || "");
+    $("reason").textContent = (s.track && s.track.reason) || st.reason || "—";
     $("score").textContent = s.track ? fmt(s.track.score, 2) : "—";
     $("last-stop").textContent = s.last_stop || "—";
     const locked = session === null;
