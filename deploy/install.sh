@@ -148,7 +148,7 @@ if [ "$LIVE" = 0 ]; then
 fi
 install -m 0644 "$HERE/README.md" "$OPT/README.md"
 
-# 4. Config: a commented default, never over an existing file.
+# 3. Config: a commented default, never over an existing file.
 install -d -m 0750 "$ETC"
 if [ -e "$ETC/config.toml" ]; then
     say "keeping the existing $ETC/config.toml"
@@ -166,14 +166,14 @@ if [ "$LIVE" = 1 ]; then
     chgrp "$NAME" "$ETC" "$ETC/config.toml"
 fi
 
-# 5. udev rules: /dev/tu3-camera, /dev/tu3-fc, /dev/tu3-fc-usb.
+# 4. udev rules: /dev/tu3-camera, /dev/tu3-fc, /dev/tu3-fc-usb.
 install -D -m 0644 "$HERE/99-$NAME.rules" "$UDEV"
 if [ "$LIVE" = 1 ]; then
     udevadm control --reload
     udevadm trigger --subsystem-match=video4linux --subsystem-match=tty || true
 fi
 
-# 6. The unit (and the back-off drop-in where systemd knows its keys), enabled.
+# 5. The unit (and the back-off drop-in where systemd knows its keys), enabled.
 install -D -m 0644 "$HERE/$NAME.service" "$UNIT"
 if [ "$SYSTEMD_VERSION" -ge 254 ]; then
     install -D -m 0644 "$HERE/10-restart-backoff.conf" "$DROPIN"
