@@ -38,10 +38,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracker", default=None, help="override tracker.name (e.g. null, nano, csrt, bobby2)")
     parser.add_argument("--loop", action="store_true", help="loop a video file / image folder")
     parser.add_argument("--no-telemetry", action="store_true", help="no zenoh session")
+    parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                        help="override machine.zenoh.connect, e.g. a zenohd router tcp/host:7447 (repeatable)")
+    parser.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
+                        help="override machine.zenoh.mode (client: through a router only)")
 
 
 def apply_overrides(config: AppConfig, args: argparse.Namespace) -> AppConfig:
     machine = config.machine
+    zenoh = machine.zenoh
+    if getattr(args, "connect", None):
+        zenoh = replace(zenoh, connect=tuple(args.connect))
+    if getattr(args, "zenoh_mode", None):
+        zenoh = replace(zenoh, mode=args.zenoh_mode)
+    machine = replace(machine, zenoh=zenoh)
     if args.camera:
         machine = replace(machine, camera=args.camera)
     if args.link:

@@ -196,3 +196,31 @@ def test_mavlink_gcs_heartbeats_count_as_ground_station_contact() -> None:
             assert rig.clock.now() == t_lost  # the clock did not move: the heartbeat alone resumed it
         finally:
             qgc.close()
+
+
+def test_fleet_through_a_router_is_configuration_only(capsys: pytest.CaptureFixture[str]) -> None:
+    """Vehicle and ground station each connect to a zenoh router (here a zenoh session in router mode,
+    standing in for zenohd); neither listens for the other. Same commands, same replies."""
+    from app.config import ZenohConfig
+    from app.telemetry import open_session, zenoh_config
+
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(zenoh_config(ZenohConfig(mode="router", listen=(router_ep,))), "test router")
+    try:
+        cfg = AppConfig().with_value("machine.zenoh", {"mode": "client", "listen": [], "connect": [router_ep]})
+        for rig in make_rig(cfg):
+            tel = Telemetry(cfg, rig.pipeline)
+            rig.pipeline.add_sink(tel.sink)
+            tel.start()
+            try:
+                rig.pipeline.step()
+                rig.tracker.box = (380.0, 100.0, 60.0, 60.0)
+                deadline = time.monotonic() + 5
+                while gcs("follow", "--bbox", "380,100,60,60", "--connect", router_ep, "--timeout", "1") != 0:
+                    assert time.monotonic() < deadline, capsys.readouterr()
+                yaw = run_following(rig)
+                assert rig.pipeline.state is SafetyState.ENGAGED and all(y > 0 for y in yaw[1:])
+            finally:
+                tel.stop()
+    finally:
+        router.close()

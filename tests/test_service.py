@@ -255,3 +255,18 @@ def test_record_dir_records_the_flight(tmp_path: Path) -> None:
         service.stop()
         cycles = list(tmp_path.glob("*/cycles.jsonl"))
         assert len(cycles) == 1 and len(cycles[0].read_text().splitlines()) == 3
+
+
+def test_command_line_overrides() -> None:
+    import argparse
+
+    from app.service import add_arguments, apply_overrides
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--camera", "clip/", "--link", "udpin:0.0.0.0:14550", "--tracker", "nano",
+                              "--connect", "tcp/10.0.0.2:7447", "--zenoh-mode", "client", "--no-telemetry"])
+    cfg = apply_overrides(AppConfig(), args)
+    assert cfg.machine.camera == "clip/" and cfg.machine.link == "udpin:0.0.0.0:14550"
+    assert cfg.tracker.name == "nano" and not cfg.telemetry.enabled
+    assert cfg.machine.zenoh.connect == ("tcp/10.0.0.2:7447",) and cfg.machine.zenoh.mode == "client"
