@@ -91,6 +91,21 @@ def _print_report(report: Any) -> None:
         print(line)
 
 
+def print_table(reports: list[Any]) -> None:
+    """One line per scenario: tracking, centring, speed, safety, expectations."""
+    def num(v: float | None, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    print(f"{'scenario':22s} {'tracker':8s} {'AO':>5s} {'tracked':>7s} {'centring med/p95':>17s} "
+          f"{'fps':>5s} {'unsafe':>6s}  expectations")
+    for r in reports:
+        failed = [c.name for c in r.checks if not c.passed]
+        share = None if r.tracked_share is None else r.tracked_share * 100
+        centring = f"{num(r.centring_deg_median, '.1f')}/{num(r.centring_deg_p95, '.1f')} deg"
+        print(f"{r.name:22s} {r.tracker:8s} {num(r.ao, '.2f'):>5s} {num(share, '.0f') + '%':>7s} {centring:>17s} "
+              f"{r.fps_wall:5.1f} {r.unsafe_setpoints:6d}  {'met' if not failed else 'NOT met: ' + ', '.join(failed)}")
+
+
 def _write_json(path: Path, reports: list[Any], extra: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     data = {**extra, "scenarios": {r.name: r.to_dict() for r in reports},
@@ -167,6 +182,7 @@ def _demo(args: argparse.Namespace, options: Any) -> int:
         _print_report(report)
         reports.append(report)
     _write_json(args.report or out / "summary.json", reports, {"mode": "demo"})
+    print_table(reports)
     unsafe = sum(r.unsafe_setpoints for r in reports)
     print(f"outputs in {out}/: " + ", ".join(f"{r.name}.mp4/.png" for r in reports) + ", summary.json")
     print("demo: " + ("no unsafe setpoints" if unsafe == 0 else f"{unsafe} UNSAFE SETPOINTS"))

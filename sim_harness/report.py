@@ -111,7 +111,7 @@ class ScenarioReport:
 
         lines = [
             f"scenario {self.name}: {'PASS' if self.passed else 'FAIL'}  (tracker {self.tracker}"
-            + (f"; {self.tracker_note}" if self.tracker_note and self.tracker != "oracle" else "") + ")",
+            + (f"; {_short(self.tracker_note)}" if self.tracker_note and self.tracker != "oracle" else "") + ")",
             f"  tracking AO {f(self.ao, '.3f')}, tracked {f(self.tracked_share and self.tracked_share * 100, '.0f', '%')}"
             f" of frames, acquired in {f(self.time_to_acquire_s, '.2f', ' s')}",
             f"  centring error median {f(self.centring_deg_median, '.1f', ' deg')}, p95 "
@@ -130,6 +130,10 @@ class ScenarioReport:
             if not c.passed:
                 lines.append(f"  FAILED {c.name}: {c.detail}")
         return lines
+
+
+def _short(text: str, n: int = 110) -> str:
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def _json_clean(v: Any) -> Any:
