@@ -173,6 +173,7 @@ class Rig:
     tracker: ScriptedTracker
     pipeline: FollowPipeline
     records: list[CycleRecord]
+    flushes: int = 0
 
     def sync_vehicle(self, custom_mode: int = GUIDED, armed: bool = True, yaw_rate: float = 0.0) -> None:
         """Send one heartbeat + attitude and wait until the link has taken them in."""
@@ -209,8 +210,10 @@ class Rig:
 
     def flush(self) -> int:
         """Wait until everything the link sent so far has reached the copter; returns the copter's index."""
-        self.link.statustext("FLUSH")
-        self.copter.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text == "FLUSH")
+        self.flushes += 1
+        token = f"FLUSH {self.flushes}"
+        self.link.statustext(token)
+        self.copter.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text == token)
         return self.copter.mark()
 
 
