@@ -164,3 +164,42 @@ def test_command_for_box_reproduces_init_boxes_exactly() -> None:
         box = command_to_box(cmd, 640, 480, 0.15)
         again, exact = command_for_box(box, 640, 480, 0.15)
         assert exact and command_to_box(again, 640, 480, 0.15) == box
+
+
+def test_a_harness_flight_replays_identically_and_differs_with_another_tracker(tmp_path: Path) -> None:
+    """The issue's case: the sim harness (mock ArduCopter over MAVLink, procedural camera, stepped clock)
+    flies with the recorder attached; the replay sends exactly what the mock vehicle received."""
+    import dataclasses
+
+    runner = pytest.importorskip("sim_harness.runner")
+    from app.recorder import FlightRecorder, RecorderConfig
+    from sim_harness.scenarios import get_scenario
+
+    class RecordedLoop(runner.ClosedLoop):  # type: ignore[misc,name-defined]
+        """The harness's closed loop with a recorder attached to its pipeline before the first frame hook."""
+
+        rec: FlightRecorder | None = None
+
+        def _hooks(self, camera, record, result):  # type: ignore[no-untyped-def]
+            if self.rec is None and self.pipeline is not None:
+                p = self.pipeline
+                self.rec = FlightRecorder(tmp_path, p.config, self.clock, RecorderConfig(frame_format="png"),
+                                          name="harness")
+                self.rec.start()
+                p.source, p.tracker, p.link = self.rec.instrument(p.source, p.tracker, p.link)
+                p.supervisor._link = p.link
+                p.add_sink(self.rec)
+                self.rec.attach_link(p.link.inner)
+            super()._hooks(camera, record, result)
+
+    scenario = dataclasses.replace(get_scenario("follow"), duration=8.0)
+    loop = RecordedLoop(scenario, runner.RunOptions(tracker="kcf", width=320, height=240, progress=False, fps=15.0))
+    result = loop.run()
+    assert loop.rec is not None and loop.rec.path is not None
+    loop.rec.stop()
+    flight = load_flight(loop.rec.path)
+    report = report_for(flight, replay_flight(flight))
+    assert report["setpoints"]["flight_sends"] == len(result.setpoints) >= 20  # what the mock received
+    assert report["identical"] is True and report["setpoints"]["differing_steps"] == 0
+    other = report_for(flight, replay_flight(flight, tracker="null"))
+    assert other["identical"] is False and other["setpoints"]["differing_steps"] > 0
