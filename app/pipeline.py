@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from app.config import AppConfig
+from app.config import AppConfig, check_settable
 from app.controller import Controller
 from app.errors import ConfigError, PipelineError
 from app.records import CycleRecord, SafetyDecision, SafetyState, Setpoint, TargetEstimate
@@ -229,8 +229,6 @@ class FollowPipeline:
 
     def set_value(self, key: str, value: Any) -> tuple[bool, str]:
         """Change one algorithm parameter ("controller.yaw_kp"), validated; applied at the next step."""
-        from app.config import check_settable
-
         refused = check_settable(key, value, self._loaded_config)
         if refused is not None:
             return False, refused
@@ -263,7 +261,7 @@ class FollowPipeline:
         result: TrackResult | None = None
         track_ms: float | None = None
         if frame is not None and self._tracking:
-            t0 = time.perf_counter()
+            t0 = time.perf_counter()  # a duration for the record only; no decision uses it
             try:
                 result = self.tracker.update(frame.image)
             except TrackerError as exc:
