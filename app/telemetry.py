@@ -133,10 +133,12 @@ class Telemetry:
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None
+        import zenoh
+
         for e in self._entities + list(self._pubs.values()):
             try:
                 e.undeclare()
-            except Exception as exc:  # noqa: BLE001 - zenoh raises its own ZError; closing must go on
+            except zenoh.ZError as exc:  # closing must go on
                 log.debug("undeclare: %s", exc)
         self._entities, self._pubs = [], {}
         if self._session is not None:
