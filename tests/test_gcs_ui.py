@@ -454,6 +454,8 @@ def test_preview_is_subscribed_only_while_a_page_polls(vehicle: ScriptedVehicle,
     img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     assert img is not None and img.shape == (FRAME_H, FRAME_W, 3)
     seq = int(headers["X-Seq"])
+    assert headers["X-Epoch"] == api(ui, "/api/state")["epoch"]  # a box drawn on it carries this epoch
+    assert json.loads(headers["X-Track"])["frame_size"] == [FRAME_W, FRAME_H]
     status, headers, _ = http(ui, f"/api/preview?after={seq}&viewer=a")
     assert status == 204 or int(headers["X-Seq"]) > seq  # never the same frame twice
     assert vehicle.watched and api(ui, "/api/state")["viewers"] == 1

@@ -4,8 +4,9 @@ Routes (all JSON unless noted; nothing is loaded from outside this package):
   GET  /                       the page (static/index.html, app.js, style.css)
   GET  /api/state              what the vehicle last said (VehicleSnapshot) plus the server's limits
   GET  /api/preview?after=N&viewer=V
-                               long-poll: the newest JPEG with sequence > N (image/jpeg; X-Seq header, and
-                               X-Track: JSON of the track message of that frame), or 204 after ~1 s. The page asks for the next frame only once it drew the
+                               long-poll: the newest JPEG with sequence > N (image/jpeg; headers X-Seq,
+                               X-Epoch: the vehicle epoch of that picture, X-Track: JSON of the track
+                               message of that frame), or 204 after ~1 s. The page asks for the next frame only once it drew the
                                last one, so a slow page or link skips frames and latency never builds up.
                                Each request renews viewer V's lease; the preview is subscribed only while
                                some lease is live.
@@ -273,9 +274,12 @@ class _Handler(BaseHTTPRequestHandler):
         if frame is None:
             self._send(HTTPStatus.NO_CONTENT, b"", "text/plain")
             return
-        seq, jpeg, track = frame
-        headers = {"X-Seq": str(seq), "X-Track": json.dumps(track.to_dict() if track else None)}
-        self._send(HTTPStatus.OK, jpeg, "image/jpeg", headers)
+        headers = {
+            "X-Seq": str(frame.seq),
+            "X-Epoch": frame.epoch,
+            "X-Track": json.dumps(frame.track.to_dict() if frame.track else None),
+        }
+        self._send(HTTPStatus.OK, frame.jpeg, "image/jpeg", headers)
 
     def do_POST(self) -> None:
         if not self._host_ok():

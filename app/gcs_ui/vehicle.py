@@ -131,6 +131,17 @@ class TrackInfo:
 
 
 @dataclass(frozen=True, slots=True)
+class PreviewFrame:
+    """One preview JPEG as served to a page, with the track of that frame and the epoch it belongs to
+    (a box drawn on it is sent with this epoch, so a picture from before a reconnection is stale)."""
+
+    seq: int
+    jpeg: bytes
+    track: TrackInfo | None
+    epoch: str
+
+
+@dataclass(frozen=True, slots=True)
 class VehicleSnapshot:
     """Everything the page shows about the vehicle at one instant (`age`s in seconds, None = never)."""
 
@@ -189,6 +200,7 @@ class _Latest:
     last_stop: str | None = None
     preview: bytes | None = None
     preview_track: TrackInfo | None = None  # the track of the frame the preview shows (best known)
+    preview_generation: int = 0  # the epoch generation the preview arrived in
     preview_seq: int = 0
     preview_at: float | None = None
     preview_interval: float | None = None
@@ -360,6 +372,7 @@ class VehicleWatch:
             # the newest track received before the JPEG (the vehicle encodes its newest frame).
             known = s.tracks.get(frame_seq) if frame_seq is not None else None
             s.preview_track = known or s.track
+            s.preview_generation = s.generation
             if s.preview_at is not None:
                 dt = now - s.preview_at
                 s.preview_interval = dt if s.preview_interval is None else 0.8 * s.preview_interval + 0.2 * dt
@@ -405,7 +418,7 @@ class VehicleWatch:
             self._set_preview_subscribed(False)
         return left
 
-    def wait_preview(self, after: int, timeout: float) -> tuple[int, bytes, TrackInfo | None] | None:
+    def wait_preview(self, after: int, timeout: float) -> PreviewFrame | None:
         """The newest JPEG with a sequence number above `after` and the track of that frame, waiting up
         to `timeout` s for one.
 
@@ -420,7 +433,7 @@ class VehicleWatch:
             s = self._latest
             if s.preview is None or s.preview_seq <= after:
                 return None
-            return s.preview_seq, s.preview, s.preview_track
+            return PreviewFrame(s.preview_seq, s.preview, s.preview_track, f"{self._instance}-{s.preview_generation}")
 
     # ----------------------------------------------------------------- state and commands
 

@@ -19,6 +19,7 @@
   let serverUp = true;
   let picture = null; // ImageBitmap of the newest preview
   let pictureTrack = null; // the track message of the frame in `picture` (null: unknown)
+  let pictureEpoch = null; // the vehicle epoch `picture` belongs to: a box drawn on it carries this
   let seq = 0;
   let frames = 0;
   let drag = null; // {x0, y0, x1, y1, epoch, frameSize} in canvas pixels while the operator draws
@@ -114,6 +115,7 @@
           const bitmap = await createImageBitmap(await r.blob());
           if (picture) picture.close();
           picture = bitmap;
+          pictureEpoch = r.headers.get("X-Epoch");
           try {
             pictureTrack = JSON.parse(r.headers.get("X-Track") || "null");
           } catch (e) {
@@ -265,7 +267,8 @@
   canvas.addEventListener("pointerdown", (ev) => {
     const [x, y] = eventToCanvas(ev);
     // remember which picture (epoch) and frame size the box is drawn on: a reconnect makes it stale
-    drag = { x0: x, y0: y, x1: x, y1: y, epoch: state ? state.epoch : null, frameSize: state ? state.frame_size : null };
+    const epoch = picture ? pictureEpoch : state ? state.epoch : null;
+    drag = { x0: x, y0: y, x1: x, y1: y, epoch, frameSize: state ? state.frame_size : null };
     canvas.setPointerCapture(ev.pointerId);
   });
   canvas.addEventListener("pointermove", (ev) => {
