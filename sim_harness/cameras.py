@@ -178,6 +178,7 @@ class Footage:
     fps: float
     name: str
     video: Path | None = None
+    video_frames: int = 0  # frame count the container reports (0: unknown)
 
     @staticmethod
     def from_folder(path: Path | str, fps: float = 10.0) -> Footage:
@@ -194,11 +195,27 @@ class Footage:
         if not cap.isOpened():
             raise FrameSourceError(f"{path}: cannot open video")
         fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
+        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         cap.release()
-        return Footage((), None, float(fps), Path(path).stem, video=Path(path))
+        return Footage((), None, float(fps), Path(path).stem, video=Path(path), video_frames=count)
 
     def __len__(self) -> int:
-        return len(self.frames)
+        return len(self.frames) if self.video is None else self.video_frames
+
+    def first_frame(self) -> np.ndarray:
+        """Frame 0 (to size the view before the run)."""
+        if self.video is None:
+            if not self.frames:
+                raise FrameSourceError(f"{self.name}: no frames")
+            img = cv2.imread(str(self.frames[0]), cv2.IMREAD_COLOR)
+        else:
+            cap = cv2.VideoCapture(str(self.video))
+            ok, img = cap.read()
+            cap.release()
+            img = img if ok else None
+        if img is None:
+            raise FrameSourceError(f"{self.video or self.frames[0]}: cannot read the first frame")
+        return img
 
 
 class FootageCamera(_ClockedSource):
@@ -224,6 +241,7 @@ class FootageCamera(_ClockedSource):
         self._cap_frame: np.ndarray | None = None
         self._size: tuple[int, int] | None = None
         self.model: CameraModel | None = None
+        self._view_origin = (0.0, 0.0)
 
     def open(self) -> None:
         super().open()
@@ -276,10 +294,16 @@ class FootageCamera(_ClockedSource):
         dy = -f * math.tan(max(-1.2, min(1.2, dpitch)))
         x0 = (w - vw) / 2.0 + dx
         y0 = (h - vh) / 2.0 + dy
+        self._view_origin = (x0, y0)
         m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0]])
         image = cv2.warpAffine(src, m, (vw, vh), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         truth = self._truth(index, x0, y0, vw, vh, pose)
         return image, FrameTruth(seq, now, truth, pose, index)
+
+    def to_view(self, box: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+        """A footage-pixel box in the current view's pixels."""
+        x, y, w, h = box
+        return (x - self._view_origin[0], y - self._view_origin[1], w, h)
 
     def _truth(self, index: int, x0: float, y0: float, vw: int, vh: int, pose: Pose) -> TargetTruth:
         boxes = self.footage.boxes

@@ -42,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="app config TOML (default: the packaged defaults)")
     parser.add_argument("--size", default="640x480", help="procedural camera image size WxH (default 640x480)")
     parser.add_argument("--duration", type=float, help="override the scenario length (s)")
+    parser.add_argument("--box", help="--footage of a video without ground truth: the target's box x,y,w,h (px)")
     parser.add_argument("--realtime", action="store_true", help="run on the wall clock (app threads) instead of stepped")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--shared", type=Path, default=None, help="the shared data folder (default ../shared)")
@@ -55,6 +56,18 @@ def _size(text: str) -> tuple[int, int]:
     if w < 64 or h < 48:
         raise SystemExit(f"tu3-follow sim: --size {text} is too small (min 64x48)")
     return w, h
+
+
+def _box(text: str | None) -> tuple[float, float, float, float] | None:
+    if text is None:
+        return None
+    try:
+        x, y, w, h = (float(v) for v in text.split(","))
+    except ValueError:
+        raise SystemExit(f"tu3-follow sim: --box must be x,y,w,h in pixels, got {text!r}") from None
+    if w <= 0 or h <= 0:
+        raise SystemExit(f"tu3-follow sim: --box needs a positive width and height, got {text!r}")
+    return (x, y, w, h)
 
 
 def _shared_dir(args: argparse.Namespace) -> Path:
@@ -134,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
             if not args.footage.exists():
                 print(f"tu3-follow sim: --footage {args.footage}: no such file or folder", file=sys.stderr)
                 return 2
-            scenarios = [footage_scenario(args.footage, args.duration)]
+            scenarios = [footage_scenario(args.footage, args.duration, init_box=_box(args.box))]
         elif args.scenario:
             names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
             scenarios = [get_scenario(n) for n in names]

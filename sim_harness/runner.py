@@ -186,16 +186,14 @@ class ClosedLoop:
         if sc.footage is not None:
             footage = Footage.from_folder(sc.footage, sc.fps) if sc.footage.is_dir() else Footage.from_video(sc.footage)
             cam = FootageCamera(footage, lambda: _pose(self.vehicle), self.clock, hfov_deg=65.0)
-            model = CameraModel(16, 16) if footage.boxes is None else None
+            img = footage.first_frame()
+            vw, vh = int(round(img.shape[1] * cam.view)) // 2 * 2, int(round(img.shape[0] * cam.view)) // 2 * 2
+            model = CameraModel(vw, vh, 65.0, 0.0)
             size = None
-            if footage.frames:
-                img = cv2_imread(footage.frames[0])
-                vw, vh = int(round(img.shape[1] * cam.view)) // 2 * 2, int(round(img.shape[0] * cam.view)) // 2 * 2
-                model = CameraModel(vw, vh, 65.0, 0.0)
-                if footage.boxes is not None and np.isfinite(footage.boxes[0]).all():
-                    bw, bh = footage.boxes[0][2:]
-                    size = math.sqrt((bw / vw) * (bh / vh))
-            return cam, model or CameraModel(), size
+            if footage.boxes is not None and np.isfinite(footage.boxes[0]).all():
+                bw, bh = footage.boxes[0][2:]
+                size = math.sqrt((bw / vw) * (bh / vh))
+            return cam, model, size
         if sc.scene is None:
             raise SimError(f"{sc.name}: no scene and no footage")
         model = CameraModel(self.options.width, self.options.height, 65.0, sc.mount_pitch_deg)
@@ -298,11 +296,17 @@ class ClosedLoop:
         return self.clock.now()
 
     def _engage_command(self, camera: _ClockedSource) -> TrackCommand | None:
+        """The operator's box: around the true target, or the scenario's `init_box` for footage without truth."""
         truth = camera.last_truth
-        if truth is None or truth.target.box is None or camera.last_image is None:
+        if camera.last_image is None:
             return None
         h, w = camera.last_image.shape[:2]
-        x, y, bw, bh = truth.target.box
+        if truth is not None and truth.target.box is not None:
+            x, y, bw, bh = truth.target.box
+        elif self.scenario.init_box is not None and isinstance(camera, FootageCamera):
+            x, y, bw, bh = camera.to_view(self.scenario.init_box)
+        else:
+            return None
         pad = 0.05  # an operator draws a little around the target; within the controller's size deadband
         x1, y1 = max(0.0, (x - pad * bw) / w), max(0.0, (y - pad * bh) / h)
         x2, y2 = min(1.0, (x + bw * (1 + pad)) / w), min(1.0, (y + bh * (1 + pad)) / h)
@@ -516,15 +520,6 @@ class ClosedLoop:
         finally:
             if bar is not None:
                 bar.close()
-
-
-def cv2_imread(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise SimError(f"{path}: cannot read image")
-    return img
 
 
 def _progress(total: int, desc: str, enabled: bool) -> Any:

@@ -92,6 +92,7 @@ class Scenario:
     fps: float = 15.0
     altitude: float = 5.0
     mount_pitch_deg: float = -10.0
+    init_box: tuple[float, float, float, float] | None = None  # footage without ground truth: x, y, w, h px
 
     def __post_init__(self) -> None:
         if self.scene is None and self.footage is None:
@@ -183,14 +184,19 @@ def builtin_scenarios() -> dict[str, Scenario]:
     return {s.name: s for s in items}
 
 
-def footage_scenario(path: Path, duration: float | None = None, fps: float = 10.0) -> Scenario:
-    """Follow the annotated target of a GOT-10k-layout clip through the virtual pan camera."""
+def footage_scenario(path: Path, duration: float | None = None, fps: float = 10.0,
+                     init_box: tuple[float, float, float, float] | None = None) -> Scenario:
+    """Follow the target of a GOT-10k-layout clip (its annotation) or a video (`init_box`, footage pixels)."""
     from sim_harness.cameras import Footage
 
-    n = len(Footage.from_folder(path, fps)) if path.is_dir() else None
-    length = duration if duration is not None else (n / fps - 0.2 if n else 20.0)
+    footage = Footage.from_folder(path, fps) if path.is_dir() else Footage.from_video(path)
+    if footage.boxes is None and init_box is None:
+        raise ScenarioError(f"{path}: no ground truth to engage on; give the target's box (--box x,y,w,h)")
+    n = len(footage)
+    length = duration if duration is not None else (n / footage.fps - 0.2 if n else 20.0)
     return Scenario(f"footage-{path.name}", f"follow the target of {path} through a virtual pan", length,
-                    (Event(0.2, "engage"),), Expect(min_setpoints=5), scene=None, footage=path, fps=fps)
+                    (Event(0.2, "engage"),), Expect(min_setpoints=5), scene=None, footage=path, fps=footage.fps,
+                    init_box=init_box)
 
 
 SCENARIOS: dict[str, Scenario] = builtin_scenarios()

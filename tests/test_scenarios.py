@@ -65,6 +65,49 @@ def test_ground_station_garbage_is_refused_on_both_command_paths() -> None:
     assert scenario.report(result).final_state == "ENGAGED"
 
 
+def _write_walk_clip(folder: Path, n: int = 50) -> None:
+    """A GOT-10k-layout clip: a red 'person' walking right across a textured background."""
+    import cv2
+    import numpy as np
+
+    folder.mkdir()
+    rng = np.random.default_rng(1)
+    background = cv2.GaussianBlur(rng.integers(0, 255, (270, 480, 3), dtype=np.uint8), (7, 7), 0)
+    lines = []
+    for i in range(n):
+        img = background.copy()
+        x = 150 + 3 * i
+        cv2.rectangle(img, (x, 110), (x + 20, 170), (30, 30, 220), -1)
+        cv2.circle(img, (x + 10, 100), 8, (120, 150, 200), -1)
+        cv2.imwrite(str(folder / f"{i + 1:08d}.jpg"), img)
+        lines.append(f"{x},92,21,79")
+    (folder / "groundtruth.txt").write_text("\n".join(lines) + "\n")
+
+
+def test_footage_closed_loop_pans_to_the_target(tmp_path: Path) -> None:
+    from sim_harness.scenarios import footage_scenario
+
+    _write_walk_clip(tmp_path / "walk")
+    scenario = footage_scenario(tmp_path / "walk")
+    result = scenario.run(FAST)
+    report = scenario.report(result)
+    assert report.unsafe_setpoints == 0 and report.passed, "\n".join(report.summary_lines())
+    # The target walks right: the vehicle yawed right (clockwise) to keep it in the virtual view.
+    assert result.snapshots[-1].body.yaw > 0.05
+    assert report.ao is not None and report.ao > 0.9
+
+
+def test_shared_clip_closed_loop() -> None:
+    from conftest import shared_path
+
+    from sim_harness.scenarios import footage_scenario
+
+    clip = shared_path("data", "sot", "person12_1")
+    scenario = footage_scenario(clip, duration=6.0)
+    report = scenario.report(scenario.run(FAST))
+    assert report.unsafe_setpoints == 0 and report.setpoints_applied > 20
+
+
 def test_stepped_runs_are_repeatable() -> None:
     sc = dataclasses.replace(get_scenario("follow"), duration=6.0)
     a, b = sc.run(FAST), sc.run(FAST)

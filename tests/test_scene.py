@@ -161,3 +161,29 @@ def test_footage_camera_virtual_pan(tmp_path: Path) -> None:
         clock.advance(0.1)
         cam.read()
     assert cam.read() is None  # the clip has ended
+
+
+def test_footage_from_a_video_file(tmp_path: Path) -> None:
+    _write_clip(tmp_path / "clip", n=8)
+    frames = sorted((tmp_path / "clip").glob("*.jpg"))
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 10.0, (300, 200))
+    for f in frames:
+        img = cv2.imread(str(f))
+        assert img is not None
+        writer.write(img)
+    writer.release()
+    footage = Footage.from_video(video)
+    assert footage.boxes is None and footage.fps == pytest.approx(10.0) and len(footage) == 8
+    clock = ManualClock(0.0)
+    cam = FootageCamera(footage, lambda: Pose(), clock, view=0.6)
+    cam.open()
+    seen = 0
+    while (frame := cam.read()) is not None or seen == 0:
+        if frame is not None:
+            seen += 1
+            assert frame.image.shape == (120, 180, 3)
+        clock.advance(0.1)
+    cam.close()
+    assert seen == 8
+    assert cam.to_view((100.0, 80.0, 31.0, 61.0)) == (40.0, 40.0, 31.0, 61.0)
