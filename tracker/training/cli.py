@@ -1,0 +1,62 @@
+"""`tu3-follow train`: train a BOBBY2 configuration (torch is imported inside run() only)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", choices=("pi", "paper"), default="pi", help="model configuration")
+    parser.add_argument("--data", type=Path, required=True, help="GOT-10k-layout root (e.g. ../shared/data/sot)")
+    parser.add_argument("--extra", type=Path, default=None, help="a second training root (all of it trains)")
+    parser.add_argument("--out", type=Path, required=True, help="run folder: last.pt, best.pt, history.json")
+    parser.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget of this invocation")
+    parser.add_argument("--resume", action="store_true", help="continue from <out>/last.pt")
+    parser.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        help="initial weights: pi = NanoTrack v2 .pth (default ../shared/peers/...), paper = torchvision AlexNet state_dict",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch / onnxruntime threads")
+    parser.add_argument("--round-samples", type=int, default=None, help="samples per feature round")
+    parser.add_argument("--synthetic", type=int, default=None, help="synthetic sequences")
+    parser.add_argument("--val-max-frames", type=int, default=None, help="cap frames per validation video")
+    parser.add_argument("--validate-minutes", type=float, default=None, help="minutes between validations")
+    parser.add_argument("--head-lr-scale", type=float, default=None, help="pi: NanoTrack head lr / lr (0 = frozen)")
+    parser.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs only)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tracker.training import TrainingError
+    from tracker.training.train import TrainConfig, train
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    overrides: dict[str, object] = {"minutes": args.minutes, "seed": args.seed, "threads": args.threads}
+    for arg, key in (
+        ("round_samples", "round_samples"),
+        ("synthetic", "synthetic_sequences"),
+        ("val_max_frames", "val_max_frames"),
+        ("validate_minutes", "validate_minutes"),
+        ("head_lr_scale", "head_lr_scale"),
+    ):
+        value = getattr(args, arg)
+        if value is not None:
+            overrides[key] = value
+    try:
+        cfg = TrainConfig.for_variant(args.config, **overrides)
+        result = train(cfg, args.data, args.extra, args.out, init=args.init, resume=args.resume, progress=not args.no_progress)
+    except TrainingError as exc:
+        log.error("%s", exc)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "history.json").write_text(json.dumps(result, indent=2, default=str))
+    print(f"trained {args.config}: {result['step']} steps, {result['round']} rounds, best validation AO {result['best_ao']:.3f}")
+    print(f"checkpoints: {args.out / 'best.pt'} (best), {args.out / 'last.pt'} (last)")
+    return 0

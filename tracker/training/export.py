@@ -1,0 +1,233 @@
+"""`tu3-follow export`: a training checkpoint -> the two BOBBY2 ONNX graphs (tracker/model_io.py).
+
+Writes ``<stem>.exemplar.onnx`` (z -> zf) and ``<stem>.track.onnx`` (x, zbuf, zmask -> obj + cls/loc
+for the map head, obj + box for the paper head), opset 17, legacy TorchScript exporter
+(``dynamo=False``), BatchNorm folded, ModelSpec metadata under metadata_props["bobby2"] with the
+provenance (checkpoint, training steps, validation AO, MACs, parameters). With ``--int8`` also
+``<stem>-int8.*.onnx``: static QDQ int8, per-channel weights, calibrated on real crops (quantize.py).
+torch is imported inside run() and the helpers, never at module import.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from tracker.model_io import METADATA_KEY, ModelSpec, model_paths
+
+if TYPE_CHECKING:
+    import torch
+
+    from tracker.training.models import Bobby2Paper, Bobby2Pi
+
+log = logging.getLogger(__name__)
+OPSET = 17
+
+
+class ExportError(Exception):
+    """Export failed: bad checkpoint, unwritable output, or an ONNX graph that disagrees with torch."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", type=Path, required=True, help="training checkpoint (runs/pi/best.pt)")
+    parser.add_argument("--out", type=Path, required=True, help="model stem, e.g. tracker/models/bobby2_pi")
+    parser.add_argument("--int8", action="store_true", help="also write static QDQ int8 graphs")
+    parser.add_argument("--calib", type=Path, default=None, help="GOT-10k root for int8 calibration crops")
+    parser.add_argument("--calib-samples", type=int, default=64, help="calibration crops per graph")
+    parser.add_argument("--no-fp32", action="store_true", help="write only the int8 graphs (they need fp32 first)")
+
+
+def _graphs(model: Bobby2Pi | Bobby2Paper) -> tuple[torch.nn.Module, torch.nn.Module, list[str]]:
+    import torch
+    from torch import nn
+
+    from tracker.training.models import Bobby2Pi
+
+    class Exemplar(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.model = model
+
+        def forward(self, z: torch.Tensor) -> torch.Tensor:
+            return self.model.exemplar(z)
+
+    if isinstance(model, Bobby2Pi):
+        pi = model
+
+        class PiTrack(nn.Module):
+            def __init__(self) -> None:
+                super().__init__()
+                self.model = pi
+
+            def forward(
+                self, x: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor
+            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                out = self.model.track(x, zbuf, zmask)
+                cls = torch.softmax(out.cls_logits, dim=1)[:, 1:2]
+                return torch.sigmoid(out.obj_logit), cls, out.loc
+
+        return Exemplar(), PiTrack(), ["obj", "cls", "loc"]
+
+    paper = model
+
+    class PaperTrack(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.model = paper
+
+        def forward(self, x: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            out = self.model.track(x, zbuf, zmask)
+            return torch.softmax(out.obj_logits, dim=1)[:, 1], out.box
+
+    return Exemplar(), PaperTrack(), ["obj", "box"]
+
+
+def spec_for(model: Bobby2Pi | Bobby2Paper, extra: dict[str, object]) -> ModelSpec:
+    import torch
+
+    from tracker.training.models import Bobby2Pi
+
+    cfg = model.config
+    with torch.no_grad():
+        zf = model.exemplar(torch.zeros(1, 3, cfg.exemplar_size, cfg.exemplar_size))
+    c, h, w = (int(v) for v in zf.shape[1:])
+    if isinstance(model, Bobby2Pi):
+        return ModelSpec(
+            variant=cfg.variant,
+            head="map",
+            exemplar_size=cfg.exemplar_size,
+            search_size=cfg.search_size,
+            beta=cfg.beta,
+            feature_shape=(c, h, w),
+            context_amount=cfg.context_amount,
+            stride=model.stride,
+            score_size=model.score_size,
+            score_offset=model.score_offset,
+            extra=extra,
+        )
+    return ModelSpec(
+        variant=cfg.variant,
+        head="box",
+        exemplar_size=cfg.exemplar_size,
+        search_size=cfg.search_size,
+        beta=cfg.beta,
+        feature_shape=(c, h, w),
+        context_amount=cfg.context_amount,
+        extra=extra,
+    )
+
+
+def write_metadata(path: Path, spec: ModelSpec) -> None:
+    import onnx
+
+    proto = onnx.load(str(path))
+    del proto.metadata_props[:]
+    entry = proto.metadata_props.add()
+    entry.key = METADATA_KEY
+    entry.value = spec.to_json()
+    onnx.save(proto, str(path))
+
+
+def example_inputs(model: Bobby2Pi | Bobby2Paper, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(z, x, zbuf, zmask) random raw-BGR-range inputs of the right shapes."""
+    import torch
+
+    cfg = model.config
+    g = torch.Generator().manual_seed(seed)
+    z = torch.rand(1, 3, cfg.exemplar_size, cfg.exemplar_size, generator=g) * 255
+    x = torch.rand(1, 3, cfg.search_size, cfg.search_size, generator=g) * 255
+    with torch.no_grad():
+        zf = model.exemplar(z)
+    zbuf = zf.unsqueeze(1).repeat(1, cfg.beta, 1, 1, 1)
+    zmask = torch.ones(1, cfg.beta)
+    return z, x, zbuf, zmask
+
+
+def export_fp32(model: Bobby2Pi | Bobby2Paper, stem: Path, extra: dict[str, object]) -> tuple[Path, Path, ModelSpec]:
+    """Write the two fp32 graphs with metadata; returns their paths and the spec."""
+    import torch
+
+    model = model.eval()
+    exemplar, track, outputs = _graphs(model)
+    z, x, zbuf, zmask = example_inputs(model)
+    ex_path, tr_path = model_paths(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    with torch.no_grad():
+        torch.onnx.export(
+            exemplar, (z,), str(ex_path), dynamo=False, opset_version=OPSET, input_names=["z"], output_names=["zf"]
+        )
+        torch.onnx.export(
+            track,
+            (x, zbuf, zmask),
+            str(tr_path),
+            dynamo=False,
+            opset_version=OPSET,
+            input_names=["x", "zbuf", "zmask"],
+            output_names=outputs,
+        )
+    spec = spec_for(model, extra)
+    write_metadata(ex_path, spec)
+    write_metadata(tr_path, spec)
+    return ex_path, tr_path, spec
+
+
+def provenance(blob: dict[str, Any], checkpoint: Path, model: Bobby2Pi | Bobby2Paper) -> dict[str, object]:
+    import torch
+
+    from tracker.training.models import count_macs, count_params
+
+    _, x, zbuf, zmask = example_inputs(model)
+    _, track, _ = _graphs(model)
+    state = blob.get("state", {})
+    history = state.get("history", [])
+    best = max(history, key=lambda h: h.get("AO", -1.0)) if history else {}
+    cfg = model.config
+    z = torch.zeros(1, 3, cfg.exemplar_size, cfg.exemplar_size)
+    return {
+        "checkpoint": str(checkpoint),
+        "train_steps": int(state.get("step", 0)),
+        "train_minutes": round(float(state.get("elapsed", 0.0)) / 60.0, 1),
+        "val_videos": blob.get("data", {}).get("val", []),
+        "val_AO_training_loop": best.get("AO"),
+        "val_step_of_best": best.get("step"),
+        "macs_track": count_macs(track, x, zbuf, zmask),
+        "macs_exemplar": count_macs(model.backbone, z) if hasattr(model, "backbone") else None,
+        "params": count_params(model),
+        "weights_source": "NanoTrack v2 (Apache-2.0), see LICENSE.nanotrack / NOTICE.nanotrack" if cfg.variant == "pi" else "trained here",
+        "created_by": "tu3-follow export",
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from tracker.training import TrainingError
+    from tracker.training.train import model_from_checkpoint
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        model, blob = model_from_checkpoint(args.checkpoint)
+        extra = provenance(blob, args.checkpoint, model)
+        ex_path, tr_path, spec = export_fp32(model, args.out, extra)
+        print(f"fp32: {ex_path} {tr_path}")
+        if args.int8:
+            if args.calib is None:
+                raise ExportError("--int8 needs --calib <GOT-10k root> (real crops; never dynamic quantisation)")
+            from tracker.training.quantize import quantize_model
+
+            q_ex, q_tr = quantize_model(model, args.out, args.calib, spec, args.calib_samples)
+            print(f"int8: {q_ex} {q_tr}")
+        if args.no_fp32:
+            ex_path.unlink()
+            tr_path.unlink()
+    except (TrainingError, ExportError) as exc:
+        log.error("%s", exc)
+        return 2
+    print(json.dumps({k: v for k, v in extra.items() if k != "val_videos"}, default=str))
+    return 0
+
+
+def quantized_spec(spec: ModelSpec) -> ModelSpec:
+    return replace(spec, quantized=True)

@@ -1,0 +1,299 @@
+"""BOBBY2 model configurations in PyTorch: `pi` (what flies) and `paper` (the publication's network).
+
+`pi`: NanoTrack v2's backbone and BAN head (pretrained, see backbone.py) with BOBBY2's exemplar buffer.
+Each of the β buffered exemplars is correlated with the scene by NanoTrack's own pixel-wise
+correlation; a learned, masked per-location softmax over the β correlation maps fuses them; the fused
+maps go through NanoTrack's towers once. The fusion's last layer starts at zero, so a buffer of one
+exemplar (or of identical exemplars) reproduces NanoTrack exactly. A small objectness head reads the
+cls tower (pooled) and the response-map statistics and says whether the target is in the scene.
+
+`paper`: AlexNet conv features shared by scene and exemplars, channel concatenation, 1x1 mixing conv,
+FC 9216-2000-500-6 (box x1, y1, x2, y2 in scene-crop pixels + 2 objectness logits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import nn
+
+from tracker.training.backbone import BanHead, NanoBackbone
+
+# Masked slots get this logit instead of -inf so the softmax stays finite in ONNX and int8.
+_MASKED_LOGIT = -1.0e4
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """What a checkpoint needs to rebuild its network (stored inside every checkpoint)."""
+
+    variant: Literal["pi", "paper"]
+    exemplar_size: int
+    search_size: int
+    beta: int = 4
+    context_amount: float = 0.5
+    fusion: Literal["attention", "mean"] = "attention"
+
+
+PI = ModelConfig(variant="pi", exemplar_size=127, search_size=255)
+PAPER = ModelConfig(variant="paper", exemplar_size=224, search_size=224)
+
+
+class SlotFusion(nn.Module):
+    """Masked per-location softmax over β correlation maps.
+
+    The weight of slot k at each location comes from its own map and the mean of the valid maps, so a
+    slot that disagrees with the rest (a distractor patch, a drifted refresh) can be turned down.
+    Zero-initialised output: at start every valid slot weighs the same.
+    """
+
+    def __init__(self, channels: int = 64, hidden: int = 32, learned: bool = True) -> None:
+        super().__init__()
+        self.learned = learned
+        self.score = nn.Sequential(nn.Conv2d(2 * channels, hidden, 1), nn.ReLU(inplace=True), nn.Conv2d(hidden, 1, 1))
+        last = self.score[2]
+        if isinstance(last, nn.Conv2d):
+            nn.init.zeros_(last.weight)
+            if last.bias is not None:
+                nn.init.zeros_(last.bias)
+
+    def forward(self, maps: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """maps [N,β,P,H,W], mask [N,β] (1 = slot valid) -> fused [N,P,H,W]."""
+        n, beta, p, h, w = maps.shape
+        m = mask.reshape(n, beta, 1, 1, 1)
+        mean = (maps * m).sum(dim=1) / m.sum(dim=1).clamp(min=1.0)
+        if self.learned:
+            pair = torch.cat([maps, mean.unsqueeze(1).expand(-1, beta, -1, -1, -1)], dim=2)
+            logits = self.score(pair.reshape(n * beta, 2 * p, h, w)).reshape(n, beta, 1, h, w)
+        else:
+            logits = torch.zeros(n, beta, 1, h, w, dtype=maps.dtype, device=maps.device)
+        logits = logits * m + (1.0 - m) * _MASKED_LOGIT
+        weights = torch.softmax(logits, dim=1)
+        return (weights * maps).sum(dim=1)
+
+
+class ObjectnessHead(nn.Module):
+    """Scene objectness: pooled cls-tower features + response-map statistics -> one logit."""
+
+    stats = 4
+
+    def __init__(self, channels: int = 96, hidden: int = 32) -> None:
+        super().__init__()
+        self.reduce = nn.Sequential(nn.Conv2d(channels, hidden, 1), nn.ReLU(inplace=True))
+        self.mlp = nn.Sequential(nn.Linear(2 * hidden + self.stats, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 1))
+
+    def forward(self, cls_feat: torch.Tensor, score: torch.Tensor) -> torch.Tensor:
+        """cls_feat [N,96,H,W], score [N,1,H,W] foreground probability -> logit [N]."""
+        r = self.reduce(cls_feat)
+        pooled = torch.cat([r.mean(dim=(2, 3)), r.amax(dim=(2, 3))], dim=1)
+        s = score.flatten(1)
+        peak = s.amax(dim=1, keepdim=True)
+        mean = s.mean(dim=1, keepdim=True)
+        spread = (s - mean).pow(2).mean(dim=1, keepdim=True).sqrt()
+        mass = torch.sigmoid((s - 0.5) * 10.0).mean(dim=1, keepdim=True)
+        return self.mlp(torch.cat([pooled, peak, mean, spread, mass], dim=1)).squeeze(1)
+
+
+@dataclass(frozen=True)
+class PiOutput:
+    cls_logits: torch.Tensor  # [N,2,H,W]; softmax channel 1 = target centre here
+    loc: torch.Tensor  # [N,4,H,W] l, t, r, b in search-crop pixels
+    obj_logit: torch.Tensor  # [N]
+
+
+class Bobby2Pi(nn.Module):
+    """BOBBY2 `pi`: NanoTrack v2 features + exemplar buffer fusion + objectness."""
+
+    def __init__(self, config: ModelConfig = PI, detach_objectness: bool = True) -> None:
+        super().__init__()
+        self.config = config
+        self.backbone = NanoBackbone()
+        self.head = BanHead()
+        learned = config.fusion == "attention"
+        self.fusion_cls = SlotFusion(learned=learned)
+        self.fusion_reg = SlotFusion(learned=learned)
+        self.objectness = ObjectnessHead()
+        self.detach_objectness = detach_objectness
+
+    @property
+    def stride(self) -> int:
+        return NanoBackbone.stride
+
+    @property
+    def score_size(self) -> int:
+        return -(-self.config.search_size // self.stride)
+
+    @property
+    def score_offset(self) -> float:
+        """Crop pixel (continuous coordinates, as tracker.crop) of location (0, 0).
+
+        NanoTrack's grid puts location (size//2, size//2) on the crop centre X/2.
+        """
+        return self.config.search_size / 2.0 - (self.score_size // 2) * self.stride
+
+    def exemplar(self, z: torch.Tensor) -> torch.Tensor:
+        return self.backbone(z)
+
+    def _branch(
+        self, corr: nn.Module, fusion: SlotFusion, xf: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor
+    ) -> torch.Tensor:
+        n, beta, c, h, w = zbuf.shape
+        kernels = corr.kernel(zbuf.reshape(n * beta, c, h, w))  # type: ignore[operator]
+        search = corr.search(xf)  # type: ignore[operator]
+        hh, ww = search.shape[2:]
+        search = search.unsqueeze(1).expand(-1, beta, -1, -1, -1).reshape(n * beta, c, hh, ww)
+        maps = corr.CA_layer(corr.correlate(kernels, search))  # type: ignore[operator]
+        return fusion(maps.reshape(n, beta, -1, hh, ww), zmask)
+
+    def track_features(self, xf: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> PiOutput:
+        cls_corr = self._branch(self.head.corr_pw_cls, self.fusion_cls, xf, zbuf, zmask)
+        reg_corr = self._branch(self.head.corr_pw_reg, self.fusion_reg, xf, zbuf, zmask)
+        cls, loc, cls_feat = self.head.towers(cls_corr, reg_corr)
+        score = torch.softmax(cls, dim=1)[:, 1:2]
+        if self.detach_objectness:
+            cls_feat, score = cls_feat.detach(), score.detach()
+        return PiOutput(cls, loc, self.objectness(cls_feat, score))
+
+    def track(self, x: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> PiOutput:
+        return self.track_features(self.backbone(x), zbuf, zmask)
+
+    def trainable_groups(self, head_lr_scale: float) -> list[dict[str, object]]:
+        """Fusion and objectness at the full rate; NanoTrack's head at `head_lr_scale` (0 = frozen)."""
+        groups: list[dict[str, object]] = [
+            {
+                "params": [
+                    *self.fusion_cls.parameters(),
+                    *self.fusion_reg.parameters(),
+                    *self.objectness.parameters(),
+                ],
+                "lr_scale": 1.0,
+            }
+        ]
+        if head_lr_scale > 0:
+            groups.append({"params": list(self.head.parameters()), "lr_scale": head_lr_scale})
+        return groups
+
+
+class AlexNetFeatures(nn.Module):
+    """torchvision AlexNet's `features` (keys features.0/3/6/8/10), 224 -> 256x6x6."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.features = nn.Sequential(
+            nn.Conv2d(3, 64, 11, 4, 2),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(3, 2),
+            nn.Conv2d(64, 192, 5, padding=2),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(3, 2),
+            nn.Conv2d(192, 384, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(384, 256, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(256, 256, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.MaxPool2d(3, 2),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.features(x)
+
+
+class ImageNetNormalize(nn.Module):
+    """Raw BGR 0..255 -> RGB, ImageNet mean/std (inside the graph, so the runtime feeds raw crops)."""
+
+    mean: torch.Tensor
+    std: torch.Tensor
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1) * 255.0)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1) * 255.0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x.flip(1) - self.mean) / self.std
+
+
+@dataclass(frozen=True)
+class PaperOutput:
+    box: torch.Tensor  # [N,4] x1, y1, x2, y2 in scene-crop pixels
+    obj_logits: torch.Tensor  # [N,2], index 1 = present
+
+
+class Bobby2Paper(nn.Module):
+    """The paper's BOBBY2: shared AlexNet features, concatenation fusion, FC regression (~22.2M params)."""
+
+    def __init__(self, config: ModelConfig = PAPER) -> None:
+        super().__init__()
+        self.config = config
+        self.normalize = ImageNetNormalize()
+        self.backbone = AlexNetFeatures()
+        cin = 256 * (config.beta + 1)
+        self.mix = nn.Sequential(nn.Dropout2d(0.5), nn.Conv2d(cin, 256, 1), nn.ReLU(inplace=True))
+        self.fc = nn.Sequential(
+            nn.Flatten(),
+            nn.Linear(256 * 6 * 6, 2000),
+            nn.ReLU(inplace=True),
+            nn.Dropout(0.5),
+            nn.Linear(2000, 500),
+            nn.ReLU(inplace=True),
+            nn.Dropout(0.5),
+            nn.Linear(500, 6),
+        )
+
+    def exemplar(self, z: torch.Tensor) -> torch.Tensor:
+        return self.backbone(self.normalize(z))
+
+    def track_features(self, xf: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> PaperOutput:
+        n, beta, c, h, w = zbuf.shape
+        z = (zbuf * zmask.reshape(n, beta, 1, 1, 1)).reshape(n, beta * c, h, w)
+        out = self.fc(self.mix(torch.cat([xf, z], dim=1)))
+        return PaperOutput(out[:, :4], out[:, 4:])
+
+    def track(self, x: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> PaperOutput:
+        return self.track_features(self.exemplar(x), zbuf, zmask)
+
+
+def build_model(config: ModelConfig) -> Bobby2Pi | Bobby2Paper:
+    return Bobby2Pi(config) if config.variant == "pi" else Bobby2Paper(config)
+
+
+def count_macs(module: nn.Module, *inputs: torch.Tensor) -> int:
+    """Multiply-accumulates of one forward pass (torch's FLOP counter: convs, matmuls, linears)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    detached = [t.detach() for t in inputs]
+    with FlopCounterMode(display=False) as counter, torch.no_grad():
+        module(*detached)
+    return int(counter.get_total_flops() // 2)
+
+
+def count_params(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def load_alexnet_features(model: Bobby2Paper, state: dict[str, torch.Tensor]) -> None:
+    """Load a torchvision AlexNet state_dict (`features.N.weight/bias`; the classifier is ignored)."""
+    from tracker.training import TrainingError
+
+    feats = {k: v for k, v in state.items() if k.startswith("features.")}
+    if not feats:
+        raise TrainingError("state_dict has no 'features.*' keys: not a torchvision AlexNet")
+    try:
+        model.backbone.load_state_dict(feats, strict=True)
+    except RuntimeError as exc:
+        raise TrainingError(f"AlexNet weights do not fit: {exc}") from exc
+
+
+def nanotrack_equivalence_input(beta: int, zf: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A buffer holding `zf` in slot 0 only (the others empty): the pi model then equals NanoTrack."""
+    n, c, h, w = zf.shape
+    zbuf = torch.zeros(n, beta, c, h, w, dtype=zf.dtype)
+    zbuf[:, 0] = zf
+    zmask = torch.zeros(n, beta, dtype=zf.dtype)
+    zmask[:, 0] = 1.0
+    return zbuf, zmask
+
+
