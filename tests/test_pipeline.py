@@ -7,7 +7,9 @@ import math
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
+import numpy as np
 import pytest
 from test_safety import DT, H, Rig, W, make_rig
 
@@ -164,3 +166,49 @@ def test_threaded_run_follows_and_stop_sends_zero() -> None:
         beat.set()
         hb.join()
         rigs.close()
+
+
+@pytest.mark.shared
+def test_real_tracker_on_real_footage_turns_toward_the_ground_truth(sot_dir: Path) -> None:
+    """NanoTrack (OpenCV, the shared v2 model) on a shared clip, engaged on the first ground-truth box: the yaw commands that reach the
+    copter over MAVLink have the sign of the true bearing whenever the target is clearly off-centre."""
+    from drivers.sources import ImageFolderSource, read_groundtruth
+    from tracker.registry import build_tracker
+
+    clip = sot_dir / "person12_1"
+    gt = read_groundtruth(clip / "groundtruth.txt")
+    try:
+        tracker = build_tracker("nano")
+    except TrackerError as exc:
+        pytest.skip(f"nano not available here: {exc}")
+    for r in make_rig():
+        source = ImageFolderSource(clip, r.clock, fps=30.0)
+        source.open()
+        p = FollowPipeline(AppConfig(), source, tracker, r.link, r.clock)
+        first = p.step()
+        assert first is not None and first.frame_size is not None
+        w, h = first.frame_size
+        x, y, bw, bh = gt[0]
+        assert p.engage(TrackCommand(TrackCommandKind.RECTANGLE, x / w, y / h, (x + bw) / w, (y + bh) / h))[0]
+        agree = disagree = 0
+        hfov = math.radians(AppConfig().smoother.hfov_deg)
+        margin = math.radians(AppConfig().controller.yaw_deadband_deg) * 3
+        for i in range(1, 120):
+            r.clock.advance(DT)
+            if r.link.state.heartbeat_age(r.clock.now()) > 0.5:
+                r.sync_vehicle()
+            rec = p.step()
+            assert rec is not None and rec.state in (SafetyState.ENGAGED, SafetyState.COASTING), rec.reason
+            if rec.setpoint is None or not np.all(np.isfinite(gt[i])):
+                continue
+            cx = (gt[i][0] + gt[i][2] / 2) / w
+            bearing = math.atan((cx - 0.5) * 2 * math.tan(hfov / 2))
+            if abs(bearing) < margin or abs(rec.setpoint.yaw_rate) < 1e-3:  # type: ignore[union-attr]
+                continue
+            if (bearing > 0) == (rec.setpoint.yaw_rate > 0):  # type: ignore[union-attr]
+                agree += 1
+            else:
+                disagree += 1
+        source.close()
+        p.stop()
+        assert agree >= 20 and disagree <= agree * 0.1, (agree, disagree)
