@@ -278,13 +278,15 @@ class MockVehicle:
         """The local port the endpoint is bound to (useful with port 0)."""
         if self._conn is None:
             raise MockVehicleError("mock vehicle is not open")
-        sock = getattr(self._conn, "port", None)
+        sock = getattr(self._conn, "listen", None) or getattr(self._conn, "port", None)  # tcpin listens
         if sock is None or not hasattr(sock, "getsockname"):
             raise MockVehicleError(f"{self.config.url!r} has no local socket")
         return int(sock.getsockname()[1])
 
-    def client_url(self, scheme: str = "udpout") -> str:
-        """The URL a client uses to reach this mock, e.g. 'udpout:127.0.0.1:PORT' for pymavlink."""
+    def client_url(self, scheme: str | None = None) -> str:
+        """The URL a client uses to reach this mock: 'udpout:127.0.0.1:PORT' (or 'tcp:...' for a tcpin mock)."""
+        if scheme is None:
+            scheme = "tcp" if self.config.url.startswith("tcpin:") else "udpout"
         return f"{scheme}:127.0.0.1:{self.port}"
 
     # ----------------------------------------------------------------- public views
@@ -811,8 +813,8 @@ class MockVehicle:
     def _send(self, msg: Any) -> None:
         if self._conn is None or self._link_down:
             return
-        if hasattr(self._conn, "clients") and not self._conn.clients:
-            return  # udpin before the first client packet: nobody to send to
+        if not self._has_peer():
+            return  # nobody to send to yet: udpin before the first client packet, tcpin before accept
         try:
             self._conn.mav.send(msg)
         except OSError as exc:
@@ -821,6 +823,14 @@ class MockVehicle:
         self._sent += 1
         if msg.get_type() == "HEARTBEAT":
             self._heartbeats.append((self.clock.now(), self._mode, self._armed))
+
+    def _has_peer(self) -> bool:
+        conn = self._conn
+        if hasattr(conn, "clients"):  # udpin: replies go to every client heard from
+            return bool(conn.clients)
+        if hasattr(conn, "listen"):  # tcpin: one accepted connection
+            return getattr(conn, "port", None) is not None
+        return True
 
     def _ack(self, command: int, result: int) -> None:
         self._commands.append(CommandRecord(self.clock.now(), command, result, ""))

@@ -303,3 +303,19 @@ def test_dynamics_are_deterministic_and_rate_limited() -> None:
         d.step(0.02, MotionTarget(vn=20.0, yaw_rate=10.0))
     assert d.state.vn == pytest.approx(d.limits.max_speed, abs=1e-3)
     assert d.state.yaw_rate == pytest.approx(d.limits.max_yaw_rate, abs=1e-3)
+
+
+def test_tcp_endpoint() -> None:
+    clock = ManualClock(0.0)
+    vehicle = MockVehicle(MockVehicleConfig(url="tcpin:127.0.0.1:0"), clock)
+    vehicle.open()
+    assert vehicle.client_url().startswith("tcp:127.0.0.1:")
+    client = Client(vehicle, clock)
+    try:
+        assert client.set_mode("GUIDED") == mav.MAV_RESULT_ACCEPTED
+        client.fly(1.1)
+        hb = client.recv("HEARTBEAT")
+        assert hb is not None and hb.custom_mode == COPTER_MODES["GUIDED"]
+    finally:
+        client.conn.close()
+        vehicle.close()

@@ -204,3 +204,13 @@ def test_sim_command_list_report_and_demo(tmp_path: Path, capsys: pytest.Capture
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["scenarios"]) == {"follow", "pilot-mode"}
     assert main(["sim", "--scenario", "nope"]) == 2
+
+
+def test_real_time_mode_with_the_apps_own_threads() -> None:
+    """The same loop on the wall clock: the pipeline and the mock run on their own threads."""
+    sc = get_scenario("follow").shortened(5.0)
+    result = sc.run(dataclasses.replace(FAST, realtime=True))
+    report = sc.report(result)
+    assert report.unsafe_setpoints == 0
+    assert report.setpoints_applied > 5
+    assert any(r.state is SafetyState.ENGAGED for r in result.records)
