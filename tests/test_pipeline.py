@@ -198,7 +198,8 @@ def test_real_tracker_on_real_footage_turns_toward_the_ground_truth(sot_dir: Pat
             if r.link.state.heartbeat_age(r.clock.now()) > 0.5:
                 r.sync_vehicle()
             rec = p.step()
-            assert rec is not None and rec.state in (SafetyState.ENGAGED, SafetyState.COASTING), rec.reason
+            assert rec is not None
+            assert rec.state in (SafetyState.ENGAGED, SafetyState.COASTING), rec.reason
             if rec.setpoint is None or not np.all(np.isfinite(gt[i])):
                 continue
             cx = (gt[i][0] + gt[i][2] / 2) / w
