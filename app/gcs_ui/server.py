@@ -139,6 +139,9 @@ class GcsUi:
         for t in self._threads:
             t.start()
         log.info("ground-station view for vehicle %s at %s", self.config.vehicle, self.url)
+        if self.config.host not in LOOPBACK_HOSTS:
+            log.warning("serving on %s: anyone on that network can watch (commands still need the token)",
+                        self.config.host)
 
     def stop(self) -> None:
         """Wake waiting requests, stop serving, undeclare zenoh, join every thread."""
