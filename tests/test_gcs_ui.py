@@ -459,8 +459,11 @@ def test_preview_is_subscribed_only_while_a_page_polls(vehicle: ScriptedVehicle,
     status, headers, _ = http(ui, f"/api/preview?after={seq}&viewer=a")
     assert status == 204 or int(headers["X-Seq"]) > seq  # never the same frame twice
     assert vehicle.watched and api(ui, "/api/state")["viewers"] == 1
-    wait_until(lambda: (ui.watch.touch_viewer("a"), vehicle.gcs_contacts > 0)[1],
-               "ground-station contact on tu3/<vehicle>/gcs while watched")
+    def contact() -> bool:
+        ui.watch.touch_viewer("a")  # keep watching
+        return vehicle.gcs_contacts > 0
+
+    wait_until(contact, "ground-station contact on tu3/<vehicle>/gcs while watched")
     wait_until(lambda: not vehicle.watched, "the preview unsubscribed once the lease ran out")
     assert api(ui, "/api/state")["preview_subscribed"] is False
     sent = vehicle.previews_sent
@@ -473,14 +476,16 @@ def test_a_slow_page_gets_the_newest_frame_not_a_backlog(vehicle: ScriptedVehicl
     http(ui, "/api/preview?after=0&viewer=slow")
     first = wait_until(lambda: (r := http(ui, "/api/preview?after=0&viewer=slow"))[0] == 200 and r, "a frame")
     seq0 = int(first[1]["X-Seq"])
-    for _ in range(6):  # stay subscribed while "busy"; frames arrive meanwhile
-        time.sleep(0.2)
+    # the page is "busy" (stays subscribed, asks for nothing) while five more frames arrive
+    def five_newer() -> bool:
         ui.watch.touch_viewer("slow")
+        return ui.watch.snapshot().preview_seq >= seq0 + 5
+
+    wait_until(five_newer, "five newer frames")
+    newest = ui.watch.snapshot().preview_seq
     status, headers, _ = http(ui, f"/api/preview?after={seq0}&viewer=slow")
     assert status == 200
-    newest = api(ui, "/api/state")["preview_seq"]
-    assert int(headers["X-Seq"]) > seq0 + 3  # skipped straight to a recent frame
-    assert int(headers["X-Seq"]) >= newest - 2
+    assert int(headers["X-Seq"]) >= newest  # straight to the newest frame, not seq0 + 1: no backlog
 
 
 def test_a_vanished_vehicle_is_shown_and_gets_no_follow(vehicle: ScriptedVehicle, ui: GcsUi) -> None:
