@@ -23,12 +23,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from app.config import AppConfig, SafetyConfig
 from app.pipeline import FollowPipeline
 from app.records import CycleRecord, SafetyState
-from app.safety import clamp_setpoint
+from app.safety import CycleInputs, SafetySupervisor, clamp_setpoint
 from drivers.camera_protocol import CameraInfo
 from drivers.clock import ManualClock
+from drivers.errors import LinkError
 from drivers.frames import Frame, SourceStats
 from drivers.mavlink_link import LinkConfig, MavLink
-from drivers.vehicle import AttitudeTarget, TrackCommand, TrackCommandKind, VelocityYawRate
+from drivers.vehicle import AttitudeTarget, TrackCommand, TrackCommandKind, VehicleState, VelocityYawRate
 from tracker.base import Box, TrackResult
 
 FPS = 30.0
@@ -471,3 +472,92 @@ def test_attitude_rates_from_the_autopilot_feed_the_rate_compensation(rig: Rig) 
     kd, limit = AppConfig().controller.yaw_kd, AppConfig().controller.max_yaw_rate
     assert turning[-1].yaw_rate == pytest.approx(min(still[-1].yaw_rate + kd * 0.3, limit), abs=1e-6)
     assert turning[-1].yaw_rate > still[-1].yaw_rate
+
+
+# ------------------------------------------------------------------ the state machine on its own
+class ListLink:
+    """Records sends; `fail=True` makes every send raise like a dead link."""
+
+    def __init__(self) -> None:
+        self.sent: list[Any] = []
+        self.texts: list[str] = []
+        self.fail = False
+
+    def send_setpoint(self, sp: Any) -> None:
+        if self.fail:
+            raise LinkError("link down")
+        self.sent.append(sp)
+
+    def send_stop(self) -> None:
+        self.send_setpoint("ZERO")
+
+    def statustext(self, text: str) -> None:
+        if self.fail:
+            raise LinkError("link down")
+        self.texts.append(text)
+
+
+def inputs(now: float, **kw: Any) -> CycleInputs:
+    from app.records import ControlOutput
+
+    base = dict(now=now, vehicle=VehicleState(mode="GUIDED", armed=True, t_heartbeat=now, heartbeats=5),
+                frame_age=0.0, score=0.9, present=True, estimate_valid=True, gcs_age=0.0,
+                proposal=ControlOutput(VelocityYawRate(1.0, 0.0, 0.0, 0.5)))
+    base.update(kw)
+    return CycleInputs(**base)  # type: ignore[arg-type]
+
+
+def engaged(cfg: SafetyConfig | None = None) -> tuple[SafetySupervisor, ListLink]:
+    link = ListLink()
+    sup = SafetySupervisor(cfg or SafetyConfig(), AppConfig().controller, link)
+    ok, _ = sup.engage(inputs(0.0).vehicle, 0.0)
+    assert ok
+    return sup, link
+
+
+def test_setpoints_are_rate_limited_but_stops_are_not() -> None:
+    sup, link = engaged(SafetyConfig(setpoint_rate_hz=10.0))
+    for i in range(30):  # 30 cycles at 30 Hz = 1 s
+        sup.cycle(inputs(i / 30))
+    assert len(link.sent) == 10
+    sup.cycle(inputs(1.0, frame_age=9.0))
+    assert link.sent[-1] == "ZERO"
+
+
+def test_no_zero_when_configured_off_and_a_dead_link_does_not_raise() -> None:
+    sup, link = engaged(SafetyConfig(send_zero_on_stop=False))
+    sup.cycle(inputs(0.1))
+    d = sup.cycle(inputs(0.2, frame_age=9.0))
+    assert d.state is SafetyState.HOLD and not d.stop_sent and "ZERO" not in link.sent
+    sup2, link2 = engaged()
+    link2.fail = True
+    d = sup2.cycle(inputs(0.1))
+    assert d.sent is None and sup2.send_errors == 1 and d.state is SafetyState.ENGAGED
+    d = sup2.disengage("test")
+    assert d.state is SafetyState.IDLE and not d.stop_sent and sup2.send_errors == 2
+
+
+def test_hold_too_long_disengages_and_lost_never_coasts_again() -> None:
+    sup, link = engaged(SafetyConfig(lost_timeout=2.0, coast_time=0.5))
+    sup.cycle(inputs(0.0))
+    assert sup.cycle(inputs(0.1, frame_age=1.0)).state is SafetyState.HOLD
+    assert sup.cycle(inputs(2.0, frame_age=1.0)).state is SafetyState.HOLD
+    d = sup.cycle(inputs(2.2, frame_age=1.0))
+    assert d.state is SafetyState.IDLE and "for more than 2 s" in d.reason
+    sup, _ = engaged(SafetyConfig(coast_time=0.5))
+    assert sup.cycle(inputs(0.1, score=0.2)).state is SafetyState.COASTING
+    assert sup.cycle(inputs(0.7, score=0.2)).state is SafetyState.LOST
+    assert sup.cycle(inputs(0.8, score=0.2)).state is SafetyState.LOST  # not back to coasting
+    assert sup.cycle(inputs(0.9, score=0.9)).state is SafetyState.ENGAGED
+
+
+def test_every_transition_is_reported() -> None:
+    seen: list[tuple[str, str]] = []
+    sup, link = engaged()
+    sup.add_listener(lambda old, new, why: seen.append((old.value, new.value)))
+    sup.cycle(inputs(0.1, score=0.1))
+    sup.cycle(inputs(2.0, score=0.1))
+    sup.cycle(inputs(2.1, vehicle=VehicleState(mode="LOITER", armed=True, t_heartbeat=2.1, heartbeats=9)))
+    assert seen == [("ENGAGED", "COASTING"), ("COASTING", "LOST"), ("LOST", "IDLE")]
+    assert [t.split(":")[0] for t in link.texts] == ["TU3 ENGAGED", "TU3 COASTING", "TU3 LOST", "TU3 IDLE"]
+    assert all(len(t) <= 50 for t in link.texts)
