@@ -21,7 +21,8 @@ and PNG gives a lossless option for bit-exact replays.
 
 How it sees everything: `instrument(source, tracker, link)` wraps the three so each step is visible
 (source.read() marks a step; the link wrapper records the VehicleState the pipeline read and every
-send, including the steps whose CycleRecord the pipeline drops). The recorder itself is a pipeline
+send, including the steps whose CycleRecord the pipeline drops), and `wrap_clock(clock)` records the
+times the pipeline read during each step, so a replay gives it exactly the same times. The recorder itself is a pipeline
 sink. All hooks are cheap and never raise: encoding and writing happen on the recorder's own thread
 behind bounded queues (a full queue drops the item and counts it). Errors, a full disk or a spent
 disk budget stop recording with a warning; following never stops because of the recorder.
@@ -248,6 +249,26 @@ class RecordingLink:
         return getattr(self.inner, name)
 
 
+class RecordingClock:
+    """The pipeline's clock, with every reading the pipeline thread takes during a step recorded, so a
+    replay returns the very same times (real-time flights replay exactly, not just within microseconds)."""
+
+    def __init__(self, inner: Clock, recorder: FlightRecorder) -> None:
+        self.inner = inner
+        self._rec = recorder
+
+    def now(self) -> float:
+        t = self.inner.now()
+        self._rec.on_clock(t)
+        return t
+
+    def sleep(self, seconds: float) -> None:
+        self.inner.sleep(seconds)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+
 # ------------------------------------------------------------------------------------ recorder
 @dataclass
 class _Step:
@@ -260,6 +281,7 @@ class _Step:
     sent: list[Any] = field(default_factory=list)
     init: tuple[float, float, float, float] | None = None
     result: Any = None
+    clock: list[float] = field(default_factory=list)
 
 
 class FlightRecorder:
@@ -374,6 +396,10 @@ class FlightRecorder:
         self.event("tracker", str(getattr(tracker, "name", type(tracker).__name__)))
         return RecordingSource(source, self), RecordingTracker(tracker, self), RecordingLink(link, self)
 
+    def wrap_clock(self, clock: Clock) -> RecordingClock:
+        """The clock to give the pipeline: its readings are recorded per step (see RecordingClock)."""
+        return RecordingClock(clock, self)
+
     def attach_link(self, link: Any) -> None:
         """Write the messages the link receives to link.tlog (through its `on(msg_type, handler)`)."""
         if not self.rc.tlog or not hasattr(link, "on"):
@@ -434,6 +460,12 @@ class FlightRecorder:
                 if self._step is not None:
                     self._step.states.append(state)
 
+    def on_clock(self, t: float) -> None:
+        if self._step is not None and threading.get_ident() == self._pipeline_thread:
+            with self._lock:
+                if self._step is not None:
+                    self._step.clock.append(t)
+
     def on_sent(self, sp: Any) -> None:
         with self._lock:
             if self._step is not None:
@@ -487,6 +519,8 @@ class FlightRecorder:
                 states.append(None)
         if any(x is not None for x in states):
             d["states"] = states
+        if s.clock:
+            d["clock"] = s.clock
         if s.sent:
             d["sent"] = [sent_to_dict(sp) for sp in s.sent]
         if s.init is not None:
@@ -695,6 +729,7 @@ def open_recorder(config: AppConfig, pipeline: Any) -> FlightRecorder | None:
         return None
     source, tracker, link = rec.instrument(pipeline.source, pipeline.tracker, pipeline.link)
     pipeline.source, pipeline.tracker, pipeline.link = source, tracker, link
+    pipeline.clock = rec.wrap_clock(pipeline.clock)
     if hasattr(pipeline, "supervisor") and hasattr(pipeline.supervisor, "_link"):
         pipeline.supervisor._link = link  # the supervisor is the one that sends
     rec.attach_link(link.inner)

@@ -3,8 +3,8 @@
 `tu3-follow replay FLIGHT_DIR [FLIGHT_DIR ...] [--tracker NAME] [--config FILE] --report OUT.json
 [--video OUT.mp4] [--plots DIR] [--compare OTHER_CONFIG_OR_TRACKER] [--jobs N]`
 
-The replay drives the real `FollowPipeline.step()` once per recorded step, on a `ManualClock`
-moved to the recorded times: a replay source returns the recorded frames (with their seq and
+The replay drives the real `FollowPipeline.step()` once per recorded step, on a replay clock that
+gives the pipeline the times it read in flight: a replay source returns the recorded frames (with their seq and
 capture times), a replay link returns the vehicle states the pipeline read in flight and records
 what the replayed supervisor sends. The tracker is re-run on the frames; `--tracker logged` reuses
 the recorded tracker outputs instead, to tune smoother/controller/safety alone. Engage, stop and
@@ -14,9 +14,10 @@ The report compares, step by step, the setpoints sent (type and every field) and
 states with the recorded ones, and the replayed tracker boxes with the recorded boxes; with a GOT-10k
 `groundtruth.txt` in the flight folder (line k = the frame with seq k+1, as `ImageFolderSource`
 numbers a clip) it scores both trackers too. The same flight and config always give the same
-report. With PNG frames (`recorder.frame_format = "png"`) and the same tracker and config, the
-setpoints of a flight stepped on a ManualClock (the harness) are identical; with JPEG frames the
-tracker sees slightly different pixels, and the report measures how much that changes.
+report. With the same tracker and config and a deterministic tracker, the setpoints are identical,
+for harness flights (stepped clock) and real-time ones alike; with JPEG frames the tracker may see
+slightly different pixels (PNG frames, `frame_format = "png"`, are lossless), and the report
+measures how much that changes.
 
 A damaged flight (a cut-off last line, unreadable lines, frames missing from the frames file)
 replays what is readable and lists exactly what was skipped; a missing piece (no meta.json,
@@ -225,6 +226,35 @@ class ReplayLink:
         return lambda: None
 
 
+class ReplayClock:
+    """Gives the pipeline, step by step, the clock readings it took in flight (then holds the last one).
+
+    Without recorded readings (a recorder without `wrap_clock`) it is set to the step's recorded times.
+    Reads made while `peeking` (commands that in flight came from other threads) do not consume."""
+
+    def __init__(self, start: float) -> None:
+        self._t = start
+        self._values: list[float] = []
+        self._i = 0
+        self.peeking = False
+
+    def begin(self, values: list[float] | None) -> None:
+        self._values = [float(v) for v in values or []]
+        self._i = 0
+
+    def set(self, t: float) -> None:
+        self._t = max(self._t, t)
+
+    def now(self) -> float:
+        if not self.peeking and self._i < len(self._values):
+            self._t = self._values[self._i]
+            self._i += 1
+        return self._t
+
+    def sleep(self, seconds: float) -> None:
+        pass
+
+
 class ReplaySource:
     """Returns the recorded frames step by step and moves the clock to each step's recorded time."""
 
@@ -258,9 +288,8 @@ class ReplaySource:
         return float(c["t"]) if c is not None and c.get("t") is not None else None
 
     def advance_to(self, t: float) -> None:
-        dt = t - self.clock.now()
-        if dt > 0:
-            self.clock.advance(dt)
+        if self.step_record() is None or "clock" not in (self.step_record() or {}):
+            self.clock.set(t)
 
     def read(self) -> Any:
         from drivers.frames import Frame
@@ -273,7 +302,12 @@ class ReplaySource:
         # In flight the pipeline's `now` was read right after the source returned (recorded as "t");
         # a step without a tracker update has only that `now`, which its cycle record keeps exactly.
         t_cycle = self.cycle_t()
-        self.advance_to(t_cycle if t_cycle is not None and "result" not in s else float(s["t"]))
+        if "clock" in s:
+            self.clock.set(float(s["t"]))
+            self.clock.begin(s["clock"])
+        else:
+            self.clock.begin(None)
+            self.advance_to(t_cycle if t_cycle is not None and "result" not in s else float(s["t"]))
         self.link.begin(self.i, s.get("states"))
         self.on_step(self.i, s)
         if s.get("seq") is None:
@@ -399,7 +433,7 @@ def _config_for(flight: Flight, config_path: str | None) -> Any:
 
 def _build_tracker(name: str | None, config: Any, source: ReplaySource) -> Any:
     if name == LOGGED:
-        return LoggedTracker(source)
+        return ReplayTracker(LoggedTracker(source), source)
     from dataclasses import replace
 
     from app.errors import AppError
@@ -417,11 +451,9 @@ def replay_flight(flight: Flight, *, tracker: str | None = None, config_path: st
                   progress: bool = False) -> ReplayRun:
     """Run the recorded steps through a fresh FollowPipeline; deterministic for a given flight and config."""
     from app.pipeline import FollowPipeline
-    from drivers.clock import ManualClock
 
     config = _config_for(flight, config_path)
-    first_t = float(flight.steps[0]["t"])
-    clock = ManualClock(start=first_t)
+    clock = ReplayClock(start=float(flight.steps[0]["t"]))
     link = ReplayLink()
     notes: list[str] = []
     holder: dict[str, Any] = {}
@@ -448,11 +480,11 @@ def replay_flight(flight: Flight, *, tracker: str | None = None, config_path: st
             cmd, exact = command_for_box(s["init"], size[0], size[1], pipeline.config.safety.point_box_size)
             if not exact:
                 notes.append(f"step {i}: the init box could not be reproduced exactly")
-            link.peeking = True
+            link.peeking = clock.peeking = True
             try:
                 ok, why = pipeline.engage(cmd)
             finally:
-                link.peeking = False
+                link.peeking = clock.peeking = False
             if not ok:
                 notes.append(f"step {i}: engage refused in replay: {why}")
 

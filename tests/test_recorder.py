@@ -117,7 +117,7 @@ def record_flight(tmp: Path, *, frames: int = 60, tracker: str = "kcf", frame_fo
         rec = FlightRecorder(cfg.machine.record_dir, cfg, clock, rc, name="flight")
         rec.start()
         source, trk, lk = rec.instrument(ImageFolderSource(clip, clock, fps=30), build_tracker(tracker), link)
-        pipeline = FollowPipeline(cfg, source, trk, lk, clock, sinks=[rec])
+        pipeline = FollowPipeline(cfg, source, trk, lk, rec.wrap_clock(clock), sinks=[rec])
         rec.attach_link(link)
         rec.follow_config(pipeline)
         source.open()
