@@ -402,11 +402,13 @@ def test_service_notify_ready_watchdog_stops_on_stall_stopping_on_sigterm(tmp_pa
             proc.kill()
             proc.communicate()
         notify.sock.close()
-    # The service recorded the flight (machine.record_dir); it replays with the recorded tracker outputs.
+    # The service recorded the flight (machine.record_dir); it replays (the tracker that flew: null).
     from app.replay import load_flight, replay_flight, report_for
 
     (flight_dir,) = (tmp_path / "flights").iterdir()
     flight = load_flight(flight_dir)
-    report = report_for(flight, replay_flight(flight, tracker="logged"))
+    report = report_for(flight, replay_flight(flight))
+    assert report["tracker"] == "null" and report["identical"] is True
+    assert report["states"]["compared"] >= 40 and report["states"]["mismatches"] == 0
     # (a real-time file source hands over only the newest frame, so one may be skipped)
     assert 40 <= report["frames"] <= 45 and report["frames_missing"] == 0 and report["skipped"] == []
