@@ -331,3 +331,17 @@ def test_open_recorder_wraps_a_built_pipeline(tmp_path: Path) -> None:
     steps = _jsonl(rec.path / "steps.jsonl")
     assert [s["seq"] for s in steps] == [1, 2, 3]
     assert len(_jsonl(rec.path / "cycles.jsonl")) == 3
+
+
+def test_disk_budget_deletes_the_oldest_flights_first(tmp_path: Path) -> None:
+    root = tmp_path / "flights"
+    for name in ("20260101-000000", "20260102-000000"):
+        old = root / name
+        old.mkdir(parents=True)
+        (old / "meta.json").write_text("{}")
+        (old / "frames.mjpg").write_bytes(b"\0" * 600_000)
+    (root / "not-a-flight").mkdir()  # no meta.json: never touched
+    rec = FlightRecorder(root, load_config(None), ManualClock(), RecorderConfig(max_total_mb=1.0), name="20260103-000000")
+    rec.start()
+    rec.stop()
+    assert sorted(p.name for p in root.iterdir()) == ["20260102-000000", "20260103-000000", "not-a-flight"]
