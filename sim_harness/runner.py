@@ -178,7 +178,6 @@ class ClosedLoop:
         self.pipeline: FollowPipeline | None = None
         self.faults: FaultInjector | None = None
         self._spam_until = -math.inf
-        self._offsets = (0, 0)
 
     # ------------------------------------------------------------------ setup
     def _make_camera(self) -> tuple[_ClockedSource, CameraModel, float | None]:
@@ -218,22 +217,12 @@ class ClosedLoop:
             self.vehicle.pump()
             if time.monotonic() > deadline:
                 raise SimError(f"the app's MAVLink link never reached the mock vehicle on {self.vehicle.client_url()}")
-        self._offsets = (0, 0)
-        self._settle()
         for _ in range(200):  # 10 s of simulated time at most
             st = link.state
             if st.heartbeats > 0 and math.isfinite(st.t_attitude):
                 return
             self._advance(0.05)
         raise SimError(f"the app's MAVLink link never heard the mock vehicle on {self.vehicle.client_url()}")
-
-    def _settle(self) -> None:
-        """Let both ends go quiet, then note how far apart their message counters are."""
-        link = self._link()
-        time.sleep(0.1)
-        self.vehicle.pump()
-        stats = link.stats
-        self._offsets = (self.vehicle.sent_count - stats.messages_in, stats.messages_out - self.vehicle.received_count)
 
     def _advance(self, dt: float) -> None:
         if isinstance(self.clock, ManualClock):
@@ -263,8 +252,10 @@ class ClosedLoop:
         while True:
             self.vehicle.pump()
             stats = link.stats
-            delivered_in = stats.messages_in + self._offsets[0] >= self.vehicle.sent_count
-            delivered_out = self.vehicle.received_count + self._offsets[1] >= stats.messages_out
+            # Every message one end sends reaches the other (loopback, the mock bound first), so the counters
+            # match exactly once both have read everything.
+            delivered_in = stats.messages_in >= self.vehicle.sent_count
+            delivered_out = self.vehicle.received_count >= stats.messages_out
             if delivered_in and delivered_out:
                 return True
             if time.monotonic() > deadline:
