@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -24,10 +25,23 @@ from sim_harness.scenarios import SCENARIOS, Event, Scenario, ScenarioError, get
 FAST = RunOptions(tracker="oracle", width=320, height=240, progress=False, fps=10.0)
 
 
+@pytest.fixture(scope="module")
+def flown() -> Callable[[str], SimResult]:
+    """Each built-in scenario flown once per test module (several tests look at the same run)."""
+    cache: dict[str, SimResult] = {}
+
+    def get(name: str) -> SimResult:
+        if name not in cache:
+            cache[name] = SCENARIOS[name].run(FAST)
+        return cache[name]
+
+    return get
+
+
 @pytest.mark.parametrize("name", list(SCENARIOS))
-def test_scenario_meets_its_expectations(name: str) -> None:
+def test_scenario_meets_its_expectations(name: str, flown: Callable[[str], SimResult]) -> None:
     scenario = SCENARIOS[name]
-    result = scenario.run(FAST)
+    result = flown(name)
     report = scenario.report(result)
     assert report.unsafe_setpoints == 0, report.unsafe_examples
     assert report.passed, "\n".join(report.summary_lines())
@@ -37,8 +51,8 @@ def test_scenario_meets_its_expectations(name: str) -> None:
     assert data["name"] == name and data["passed"] is True
 
 
-def test_pilot_mode_change_is_seen_within_a_heartbeat_and_never_undone() -> None:
-    result = get_scenario("pilot-mode").run(FAST)
+def test_pilot_mode_change_is_seen_within_a_heartbeat_and_never_undone(flown: Callable[[str], SimResult]) -> None:
+    result = flown("pilot-mode")
     t_loiter = next(e.t for e in result.events if e.kind == "pilot_mode")
     t_back = [e.t for e in result.events if e.kind == "pilot_mode"][1]
     hb_after = next(t for t, mode, _ in result.heartbeats if t >= t_loiter and mode == "LOITER")
@@ -50,9 +64,9 @@ def test_pilot_mode_change_is_seen_within_a_heartbeat_and_never_undone() -> None
     assert states_after_back == {SafetyState.IDLE}
 
 
-def test_ground_station_garbage_is_refused_on_both_command_paths() -> None:
+def test_ground_station_garbage_is_refused_on_both_command_paths(flown: Callable[[str], SimResult]) -> None:
     scenario = get_scenario("gcs-spam")
-    result = scenario.run(FAST)
+    result = flown("gcs-spam")
     # The spam's TRACK_RECTANGLEs went through the mock "autopilot" to the app's camera component and were
     # acknowledged ACCEPTED; the malformed ones came back DENIED/UNSUPPORTED and changed nothing.
     acks = [res for _, cmd, res in result.vehicle_gcs_acks if cmd == 2005]
