@@ -406,7 +406,6 @@ class ClosedLoop:
                                             "SYS_STATUS": 1.0})
         self.link = MavLink(link_cfg, self.clock)
         records: list[CycleRecord] = []
-        t_wall0 = time.perf_counter()
         self.link.start()
         try:
             self._connect()
@@ -416,10 +415,12 @@ class ClosedLoop:
             self.pipeline.attach_link_handlers()
             camera.open()
             result = SimResult(sc, tracker_name, note, t_start=self.clock.now(), limits=cfg.controller, camera=model)
+            t_loop = time.perf_counter()
             if opt.realtime:
                 self._run_realtime(camera, result, records)
             else:
                 self._run_stepped(camera, result, records)
+            result.wall_s = time.perf_counter() - t_loop  # the flight itself, not setup and teardown
         finally:
             if self.pipeline is not None:
                 self.pipeline.stop()
@@ -429,7 +430,6 @@ class ClosedLoop:
             self.vehicle.stop()
             camera.close()
         result.t_end = self.clock.now()
-        result.wall_s = time.perf_counter() - t_wall0
         result.records = records
         result.truths = dict(camera.truths)
         result.setpoints = self.vehicle.setpoints
