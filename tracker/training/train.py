@@ -338,6 +338,7 @@ def _train(
         run_validation()  # the untrained fusion: NanoTrack's behaviour, the baseline to beat
         last_val = time.monotonic()
     rounds: list[FeatureRound] = []
+    first_step = state.step  # every invocation trains at least one batch, however small the budget
     bar = tqdm(total=int(budget), desc=f"train {cfg.model.variant}", unit="s", disable=not (progress and dist_info.main))
 
     def tick() -> float:
@@ -347,7 +348,7 @@ def _train(
         bar.refresh()
         return spent
 
-    while tick() < budget:
+    while tick() < budget or state.step == first_step:
         rnd_seed = (cfg.seed * 1_000_003 + state.round * 7919 + dist_info.rank * 104_729) % (1 << 31)
         rounds.append(builder.build(cfg.round_samples, rnd_seed, progress=progress and dist_info.main))
         rounds = rounds[-cfg.keep_rounds :]
@@ -381,9 +382,9 @@ def _train(
                     tick()
                     save_checkpoint(last_path, payload())
                     last_ckpt = time.monotonic()
-                if tick() >= budget:
+                if tick() >= budget and state.step > first_step:
                     break
-            if tick() >= budget:
+            if tick() >= budget and state.step > first_step:
                 break
     bar.close()
     tick()
