@@ -1,13 +1,11 @@
 """Fly the real app against the mock ArduCopter on a procedural scene or footage (no hardware needed).
 
-  tu3-follow sim --demo --out out/demo          the demo: follow on the procedural scene (+ a shared clip)
-  tu3-follow sim --list                          the scenario catalogue
-  tu3-follow sim --scenario NAME --report OUT.json [--video OUT.mp4] [--plot OUT.png]
-  tu3-follow sim --scenario all --report OUT.json   every scenario
-  tu3-follow sim --footage DIR --report OUT.json    follow the annotated target of a GOT-10k-layout clip
-
-Stepped (deterministic) by default; --realtime runs on the wall clock with the app's own threads.
-Exit status: 0 when every judged check passed (the demo: when no unsafe setpoint was seen), 1 otherwise.
+--demo flies the procedural follow and a pilot mode change (and the shared clip person12_1 when
+../shared is there), writing videos, plots and summary.json under --out. --list shows the scenarios;
+--scenario NAME (or all) flies them, --report OUT.json saves the numbers, --video/--plot draw one.
+--footage DIR follows the annotated target of a GOT-10k-layout clip (a video needs --box).
+Runs are stepped and deterministic unless --realtime. Exit status 0 when every judged expectation
+held (the demo: when no unsafe setpoint reached the vehicle), 1 otherwise, 2 on bad arguments.
 """
 
 from __future__ import annotations
