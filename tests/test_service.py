@@ -26,7 +26,7 @@ from app.records import SafetyState
 from app.service import FollowService
 
 ROOT = Path(__file__).resolve().parents[1]
-WAIT = 20.0  # real seconds: the subprocess imports OpenCV, onnxruntime and zenoh first
+WAIT = 60.0  # real seconds, an upper bound: the subprocess imports OpenCV, onnxruntime and zenoh first
 
 
 def free_udp_port() -> int:
@@ -135,6 +135,11 @@ def test_run_subprocess_ready_follow_watchdog_and_sigterm_stops_commanding(
         assert zero is not None
         sps = copter.setpoints(mark)
         assert sps and sps[-1].vx == 0 and sps[-1].yaw_rate == 0  # the last word was "stop"
+    except AssertionError as exc:
+        if proc.poll() is None:
+            proc.kill()
+        out, _ = proc.communicate()
+        raise AssertionError(f"{exc}\n--- service output ---\n{out}") from None
     finally:
         if proc.poll() is None:
             proc.kill()
