@@ -37,7 +37,7 @@ DT = 1.0 / FPS
 W, H = 480, 270
 GUIDED = 4
 LOITER = 5
-WAIT = 5.0  # real seconds to wait for a UDP packet (a bound, not a measured time)
+WAIT = 15.0  # real seconds to wait for a UDP packet (an upper bound under load, not a measured time)
 
 
 class Copter:

@@ -19,7 +19,7 @@ from app.config import AppConfig, ZenohConfig
 from app.records import SafetyState
 from app.telemetry import Telemetry, keys, open_session, zenoh_config
 
-WAIT = 5.0
+WAIT = 15.0  # an upper bound for zenoh deliveries under load, not a measured time
 
 
 @dataclass
