@@ -11,21 +11,20 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from tests.conftest import shared_path  # noqa: E402
-from tracker.crop import context_side, crop_square  # noqa: E402
-from tracker.training import TrainingError  # noqa: E402
-from tracker.training.backbone import (  # noqa: E402
+from tests.conftest import shared_path
+from tracker.crop import context_side, crop_square
+from tracker.training import TrainingError
+from tracker.training.backbone import (
     BanHead,
     NanoBackbone,
     load_nanotrack_state,
     read_nanotrack_checkpoint,
 )
-from tracker.training.data import FeatureRound, RoundBuilder, SampleConfig, concat_rounds, load_sequences  # noqa: E402
-from tracker.training.losses import LossConfig, assign_labels, grid_points, iou_loss, pi_loss  # noqa: E402
-from tracker.training.models import (  # noqa: E402
+from tracker.training.data import FeatureRound, RoundBuilder, SampleConfig, concat_rounds, load_sequences
+from tracker.training.losses import LossConfig, assign_labels, grid_points, iou_loss, pi_loss
+from tracker.training.models import (
     PI,
     Bobby2Paper,
     Bobby2Pi,
@@ -34,8 +33,8 @@ from tracker.training.models import (  # noqa: E402
     load_alexnet_features,
     nanotrack_equivalence_input,
 )
-from tracker.training.split import VALIDATION_VIDEOS  # noqa: E402
-from tracker.training.synth import SynthConfig, SyntheticSequence  # noqa: E402
+from tracker.training.split import VALIDATION_VIDEOS
+from tracker.training.synth import SynthConfig, SyntheticSequence
 
 torch.set_num_threads(1)
 
@@ -50,6 +49,8 @@ def _pretrained_pi() -> Bobby2Pi:
 def _real_crops(sot: Path) -> tuple[torch.Tensor, torch.Tensor]:
     """Exemplar (127) and search (255) crops of bike1 frame 1, as the runtime cuts them."""
     img = cv2.imread(str(sot / "bike1" / "00000001.jpg"))
+    if img is None:
+        pytest.fail("cannot read bike1 frame 1")
     x, y, w, h = (float(v) for v in (sot / "bike1" / "groundtruth.txt").read_text().splitlines()[0].split(","))
     side = context_side(w, h)
     z, _ = crop_square(img, (x + w / 2, y + h / 2), side, 127)
@@ -168,7 +169,9 @@ def test_paper_model_shapes_params_and_alexnet_loader() -> None:
     state = {k: torch.full_like(v, 0.5) for k, v in ref.items()}
     state["classifier.1.weight"] = torch.zeros(4096, 9216)
     load_alexnet_features(model, state)
-    assert torch.equal(model.backbone.features[0].weight, torch.full_like(model.backbone.features[0].weight, 0.5))
+    conv0 = model.backbone.features[0]
+    assert isinstance(conv0, torch.nn.Conv2d)
+    assert torch.equal(conv0.weight, torch.full_like(conv0.weight, 0.5))
     with pytest.raises(TrainingError):
         load_alexnet_features(model, {"conv1.weight": torch.zeros(1)})
     with pytest.raises(TrainingError):
@@ -205,8 +208,8 @@ def _tiny_synthetic(n: int, seed: int = 0, length: int = 25) -> list[SyntheticSe
     cfg = SynthConfig(length=length, width=240, height=160, min_size=20, max_size=40)
     out = []
     for k in range(n):
-        bg = rng.integers(0, 255, (160, 240, 3), dtype=np.uint8)
-        bg = cv2.GaussianBlur(bg, (0, 0), 5)
+        noise = rng.integers(0, 255, (160, 240, 3), dtype=np.uint8)
+        bg = np.asarray(cv2.GaussianBlur(noise, (0, 0), 5), np.uint8)
         target = np.zeros((30, 20, 3), np.uint8)
         target[:] = (40 * k % 255, 200, 30)
         target[10:20, 5:15] = 250
