@@ -158,8 +158,10 @@ def _run_zenoh(args: argparse.Namespace) -> int:
 def format_status(d: dict[str, Any]) -> str:
     age = d.get("link_age")
     age_s = "never" if age is None else f"{age:.1f}s"
+    score = d.get("score")
+    score_s = "-" if score is None else f"{score:.2f}"
     return (f"{d.get('vehicle')} {str(d.get('state')):9s} mode={d.get('mode')} armed={d.get('armed')} "
-            f"link={age_s} fps={d.get('fps')}  {d.get('reason')}")
+            f"link={age_s} fps={d.get('fps')} score={score_s}  {d.get('reason')}")
 
 
 def _watch(args: argparse.Namespace, k: dict[str, str]) -> int:

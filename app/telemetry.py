@@ -171,7 +171,7 @@ class Telemetry:
         if rec is not None:
             d = rec.to_dict()
             msg.update(state=d["state"], reason=d["reason"], mode=d["mode"], armed=d["armed"],
-                       link_age=d["heartbeat_age"], t=d["t"], seq=d["seq"])
+                       link_age=d["heartbeat_age"], t=d["t"], seq=d["seq"], score=d["score"])
         if self._stats_provider is not None:
             st = self._stats_provider()
             msg["frames"] = getattr(st, "frames", None)
