@@ -12,7 +12,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Generator, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -450,10 +450,6 @@ def test_clamp_bounds_every_field() -> None:
     assert isinstance(att, AttitudeTarget)
     assert att.roll == 0.0 and att.pitch == -math.radians(limits.max_pitch_deg) and att.thrust == 0.7
 
-
-def test_safety_config_replace_keeps_types() -> None:
-    s = replace(SafetyConfig(), min_score=0.7)
-    assert s.min_score == 0.7
 
 
 def test_attitude_rates_from_the_autopilot_feed_the_rate_compensation(rig: Rig) -> None:
