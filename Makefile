@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 SHARED  ?= ../shared
 OUT     ?= out
 
-.PHONY: demo test lint typecheck unit bench train install clean peers-opencv
+.PHONY: demo test lint typecheck unit bench train install clean peers-opencv sysdeps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -32,6 +32,19 @@ peers-opencv: | $(BIN)/python
 	fi
 	@$(BIN)/python -c "import cv2; assert hasattr(cv2, 'TrackerCSRT'), 'opencv contrib missing'; print('OpenCV', cv2.__version__, 'with contrib trackers')"
 
+# Debian tools some tests use: systemd-analyze (unit verification) and Chromium (the browser view's
+# end-to-end test, driven by Playwright with executable_path; no browser download). Installed when
+# running as root with apt-get (CI, the dev machines); elsewhere those tests skip and say why.
+SYSDEPS_BIN := /usr/bin/systemd-analyze /usr/bin/chromium
+sysdeps:
+	@missing=""; for b in $(SYSDEPS_BIN); do [ -x $$b ] || missing="$$missing $$b"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing Debian packages for:$$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd chromium >/dev/null; \
+	  else echo "note:$$missing missing and not root: the tests that need them will skip"; fi; \
+	fi
+
 demo: $(STAMP)
 	$(BIN)/tu3-follow sim --demo --out $(OUT)/demo
 
@@ -44,7 +57,7 @@ typecheck: $(STAMP)
 unit: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
-test: lint typecheck unit
+test: sysdeps lint typecheck unit
 
 bench: $(STAMP)
 	$(BIN)/tu3-follow bench --dataset $(SHARED)/data/sot --trackers bobby2,bobby2-int8,nano,csrt --json $(OUT)/bench.json
