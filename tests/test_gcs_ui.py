@@ -148,14 +148,16 @@ class ScriptedVehicle:
             was = self.state
             self.engaged, self.state, self.reason = False, "IDLE", "stop from the ground station"
             return {"accepted": True, "reason": f"{was} -> IDLE", "state": self.state}
-        x, y, w, h = self.target_box()
-        if "bbox" in req:  # the box must overlap the target (it moves while the operator draws)
-            bx, by, bw, bh = req["bbox"]
-            hit = bx < x + w and x < bx + bw and by < y + h and y < by + bh
-        else:
+        def hits(x: float, y: float, w: float, h: float) -> bool:
+            if "bbox" in req:
+                bx, by, bw, bh = req["bbox"]
+                return bool(bx < x + w and x < bx + bw and by < y + h and y < by + bh)
             cx, cy = req["point"]
-            hit = x - 20 <= cx <= x + w + 20 and y - 20 <= cy <= y + h + 20
-        if not hit:
+            return bool(x - 20 <= cx <= x + w + 20 and y - 20 <= cy <= y + h + 20)
+
+        # The target moves while the operator draws (slowly, on two busy cores): a box on where it was
+        # in the last 3 s counts, as a tracker's search window would.
+        if not any(hits(*self.target_box(k)) for k in range(max(0, self.k - 45), self.k + 1)):
             return {"accepted": False, "reason": "no target under the box", "state": self.state}
         self.engaged, self.state, self.reason = True, "ENGAGED", "follow from the ground station"
         return {"accepted": True, "reason": "engaged", "state": self.state}
