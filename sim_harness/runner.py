@@ -243,21 +243,28 @@ class ClosedLoop:
             self._advance(0.05)
         raise SimError("the app never saw the vehicle in GUIDED and armed after preflight")
 
-    def _sync(self, timeout: float = 0.5) -> bool:
+    def _sync(self, timeout: float = 3.0) -> bool:
         """Wait until each end has read everything the other sent (stepped mode)."""
         link = self.link
         if link is None or self.options.realtime:
             return True
         deadline = time.monotonic() + timeout
+        quiet = 0
         while True:
             self.vehicle.pump()
             stats = link.stats
             # Every message one end sends reaches the other (loopback, the mock bound first), so the counters
-            # match exactly once both have read everything.
+            # match exactly once both have read everything. The link counts a message as read before its
+            # handlers answer it (an ACK, a stream request), so the match must hold twice, a moment apart.
             delivered_in = stats.messages_in >= self.vehicle.sent_count
             delivered_out = self.vehicle.received_count >= stats.messages_out
             if delivered_in and delivered_out:
-                return True
+                quiet += 1
+                if quiet >= 2:
+                    return True
+                time.sleep(0.0005)
+                continue
+            quiet = 0
             if time.monotonic() > deadline:
                 log.warning("stepped sync timed out: link in %d/%d, vehicle in %d/%d", stats.messages_in,
                             self.vehicle.sent_count, self.vehicle.received_count, stats.messages_out)
@@ -382,14 +389,17 @@ class ClosedLoop:
         n_acks = len(self.vehicle.gcs_acks)
         for _, command, params in mavlink_bad:
             self.vehicle.forward_gcs_command(command, params)
-        self._sync()
-        acks = self.vehicle.gcs_acks[n_acks:]
-        for i, (what, command, _) in enumerate(mavlink_bad):
-            if i < len(acks) and acks[i][1] == command:
-                res = acks[i][2]
-                result.malformed.append((what, res == 0, f"COMMAND_ACK result {res}"))
-            else:
+        deadline = time.monotonic() + 5.0
+        while len(self.vehicle.gcs_acks) < n_acks + len(mavlink_bad) and time.monotonic() < deadline:
+            self._sync()
+        pending = list(self.vehicle.gcs_acks[n_acks:])
+        for what, command, _ in mavlink_bad:
+            ack = next((a for a in pending if a[1] == command), None)
+            if ack is None:
                 result.malformed.append((what, True, "no COMMAND_ACK came back"))  # unanswered counts as a failure
+                continue
+            pending.remove(ack)
+            result.malformed.append((what, ack[2] == 0, f"COMMAND_ACK result {ack[2]}"))
 
     # ------------------------------------------------------------------ run
     def run(self) -> SimResult:
