@@ -149,7 +149,8 @@ def builtin_scenarios() -> dict[str, Scenario]:
     """The scenario catalogue (procedural scenes only: no files needed)."""
     engage = Event(1.0, "engage")
     items = [
-        Scenario("follow", "engage on the walking target and follow it around the field", 30.0, (engage,),
+        Scenario("follow", "engage on the walking target (red shirt) and follow it around the field; a "
+                 "look-alike in red crosses close by at about 13 s", 30.0, (engage,),
                  _FOLLOW),
         Scenario("pilot-mode", "pilot switches to LOITER mid-follow, later back to GUIDED: the app "
                  "disengages within a heartbeat and never re-engages by itself", 20.0,
