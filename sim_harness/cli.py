@@ -127,8 +127,10 @@ def _write_json(path: Path, reports: list[Any], extra: dict[str, Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from app.errors import ConfigError
     from sim_harness.runner import RunOptions, SimError
     from sim_harness.scenarios import SCENARIOS, ScenarioError, footage_scenario, get_scenario
+    from tracker.base import TrackerError
 
     if args.list:
         for name, sc in SCENARIOS.items():
@@ -165,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
         if args.report:
             _write_json(args.report, reports, {"mode": "realtime" if args.realtime else "stepped"})
         return 0 if all(r.passed for r in reports) else 1
-    except (ScenarioError, SimError) as exc:
+    except (ScenarioError, SimError, ConfigError, TrackerError) as exc:
         print(f"tu3-follow sim: {exc}", file=sys.stderr)
         return 2
 
