@@ -853,7 +853,10 @@ def test_browser_against_the_harness_vehicle(harness: HarnessVehicle, browser: A
         page.click("#stop")
         page.wait_for_function("tu3.state.state === 'IDLE'")
         assert harness.pipeline.state is SafetyState.IDLE
-        page.wait_for_function("document.getElementById('last-stop').textContent.includes('stop from zenoh')")
+        # the reason is shown; "last stop" names the stop of motion (the stop itself, or an earlier
+        # ENGAGED->LOST when the real loop lost the target first)
+        page.wait_for_function("document.getElementById('reason').textContent.includes('stop from zenoh')")
+        assert "->" in page.inner_text("#last-stop")
         shot = ARTEFACTS / "gcs_ui_harness_stopped.png"
         page.screenshot(path=str(shot))
         print(f"screenshot: {shot}")
