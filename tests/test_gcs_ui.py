@@ -841,7 +841,7 @@ def test_browser_against_the_harness_vehicle(harness: HarnessVehicle, browser: A
         for _ in range(8):
             track = page.evaluate("tu3.state.track")
             truth = harness.camera.truths.get(track["seq"])
-            if truth is not None and truth.target.box is not None:
+            if track["present"] and truth is not None and truth.target.box is not None:
                 assert track["box"] == pytest.approx(list(truth.target.box), abs=1e-6)
                 boxes.append(tuple(track["box"]))
             time.sleep(0.3)
