@@ -1,7 +1,7 @@
 """The one TOML config of the flight app: typed, frozen, validated on load.
 
-Two parts: `[machine]` (this airframe's devices and links: camera, MAVLink URL, vehicle id, record
-dir, signing key) and the algorithm part (`[tracker]`, `[smoother]`, `[controller]`, `[safety]`,
+Two parts: `[machine]` and `[recorder]` (this airframe's devices and links: camera, MAVLink URL,
+vehicle id, record dir and recording budget, signing key) and the algorithm part (`[tracker]`, `[smoother]`, `[controller]`, `[safety]`,
 `[telemetry]`). Every key has a default (see `app/default_config.toml`, shipped with the package and
 kept identical to these defaults by a test); a file only lists what it changes. Unknown keys, wrong
 types and out-of-range values raise `ConfigError` naming the key, e.g.
@@ -164,6 +164,24 @@ class TelemetryConfig:
     command_token: str = ""  # when set, every zenoh command must carry {"token": <this>}
 
 
+@dataclass(frozen=True, slots=True)
+class RecorderConfig:
+    """The flight recorder (app/recorder.py): what it writes and how much disk it may use.
+
+    Recording is on when `machine.record_dir` is set. Frames are stored as concatenated JPEGs (small,
+    lossy) or PNGs (lossless: bit-exact replays, but slow to encode on a Pi).
+    """
+
+    frame_format: str = field(default="jpeg", metadata=_choice("jpeg", "png"))
+    jpeg_quality: int = field(default=85, metadata=_rng(1, 100))
+    png_compression: int = field(default=1, metadata=_rng(0, 9))  # 1: fast
+    max_frame_rate: float = field(default=0.0, metadata=_rng(0, 1000))  # 0 = every frame the pipeline read
+    max_total_mb: float = field(default=8000.0, metadata=_rng(0, 1e9, lo_open=True))  # all flights together
+    max_flights: int = field(default=100, metadata=_rng(1, 100000))
+    min_free_mb: float = field(default=500.0, metadata=_rng(0, 1e9))  # below it frames stop being written
+    fsync_interval: float = field(default=1.0, metadata=_rng(0, 60, lo_open=True))  # what a power cut loses
+
+
 #: One line per key for the commented defaults file (`default_toml()`, app/default_config.toml).
 HELP: dict[str, str] = {
     "machine.vehicle_id": "this vehicle's name on zenoh (tu3/<vehicle_id>/...): letters, digits, '-', '_'",
@@ -185,6 +203,14 @@ HELP: dict[str, str] = {
     "machine.zenoh.multicast_scouting": "find peers by UDP multicast (off: explicit endpoints only)",
     "machine.zenoh.gossip_scouting": "learn of peers through a router",
     "machine.zenoh.config_file": "a zenoh JSON5 file applied first (TLS: transport.link.tls.*, access_control)",
+    "recorder.frame_format": "jpeg (small, lossy) or png (lossless: bit-exact replays, slow on a Pi)",
+    "recorder.jpeg_quality": "JPEG quality of recorded frames, 1-100",
+    "recorder.png_compression": "PNG compression level of recorded frames, 0-9 (1: fast)",
+    "recorder.max_frame_rate": "most frames per second written; 0 = every frame the pipeline read",
+    "recorder.max_total_mb": "disk budget of all flights in machine.record_dir, MB; the oldest are deleted first",
+    "recorder.max_flights": "flights kept in machine.record_dir; the oldest are deleted first",
+    "recorder.min_free_mb": "frames are no longer written below this much free disk, MB (following goes on)",
+    "recorder.fsync_interval": "seconds between fsyncs: the most a power cut can lose",
     "tracker.name": "bobby2, bobby2-int8, bobby2-paper, nano, csrt, kcf, mil, mosse, medianflow, null",
     "tracker.threads": "CPU threads for the tracker (1 is fastest on a shared 2-4 core Pi)",
     "tracker.model": "BOBBY2 model stem (<stem>.exemplar.onnx, <stem>.track.onnx); \"\" = the packaged one",
@@ -244,6 +270,7 @@ HELP: dict[str, str] = {
 
 SECTIONS: dict[str, type] = {
     "machine": MachineConfig,
+    "recorder": RecorderConfig,
     "tracker": TrackerConfig,
     "smoother": SmootherConfig,
     "controller": ControllerConfig,
@@ -275,6 +302,7 @@ def check_settable(key: str, value: Any, loaded: AppConfig) -> str | None:
 @dataclass(frozen=True, slots=True)
 class AppConfig:
     machine: MachineConfig = MachineConfig()
+    recorder: RecorderConfig = RecorderConfig()
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     smoother: SmootherConfig = SmootherConfig()
     controller: ControllerConfig = ControllerConfig()
@@ -387,6 +415,18 @@ def _cross_check(obj: Any, prefix: str) -> None:
                           f"got {obj.vehicle_id!r}")
     if isinstance(obj, MachineConfig) and obj.source_component == obj.onboard_component:
         raise ConfigError(f"{prefix}.source_component: must differ from onboard_component ({obj.onboard_component})")
+
+
+def validate_section(name: str, obj: T) -> T:
+    """Check a section built in code (`RecorderConfig(jpeg_quality=0)`) exactly as a file would be.
+
+    The dataclasses themselves do not validate (tests build odd ones on purpose); a consumer that must
+    not run with bad values (the recorder) calls this. Returns `obj`; ConfigError names `name.key`.
+    """
+    if name not in SECTIONS or not isinstance(obj, SECTIONS[name]):
+        raise ConfigError(f"{name}: not a config section (sections: {', '.join(SECTIONS)})")
+    _build(SECTIONS[name], _to_toml(obj), name)
+    return obj
 
 
 def from_dict(data: dict[str, Any], source: str = "<dict>") -> AppConfig:

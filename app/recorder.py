@@ -49,7 +49,8 @@ from typing import Any
 
 import numpy as np
 
-from app.config import AppConfig
+from app.config import AppConfig, RecorderConfig, validate_section
+from app.errors import ConfigError
 from app.records import CycleRecord
 from drivers.clock import Clock
 from drivers.frames import Frame
@@ -73,39 +74,10 @@ class RecorderError(Exception):
     """A recorder setting is invalid or the flight folder cannot be created (names the setting/path)."""
 
 
-@dataclass(frozen=True, slots=True)
-class RecorderConfig:
-    """How much is recorded and how much disk it may use."""
-
-    frame_format: str = "jpeg"  # "jpeg" (small, lossy) or "png" (lossless: bit-exact replays; slow on a Pi)
-    jpeg_quality: int = 85  # 1..100
-    png_compression: int = 1  # 0..9 (1: fast)
-    max_frame_rate: float = 0.0  # frames per second written; 0 = every frame the pipeline read
-    max_total_mb: float = 8000.0  # all flights in the record dir; the oldest are deleted first
-    max_flights: int = 100  # flights kept (the oldest are deleted first)
-    min_free_mb: float = 500.0  # stop writing frames below this much free space
-    fsync_interval: float = 1.0  # seconds between fsyncs: what a power cut can lose at most
-    frame_queue: int = 64  # frames waiting for the encoder before new ones are dropped
-    record_queue: int = 20000  # steps/cycles/events waiting for the writer before drops
-    tlog: bool = True
-
-    def __post_init__(self) -> None:
-        if self.frame_format not in ("jpeg", "png"):
-            raise RecorderError(f"recorder.frame_format: must be jpeg or png, got {self.frame_format!r}")
-        checks: list[tuple[str, bool]] = [
-            ("jpeg_quality", 1 <= self.jpeg_quality <= 100),
-            ("png_compression", 0 <= self.png_compression <= 9),
-            ("max_frame_rate", math.isfinite(self.max_frame_rate) and self.max_frame_rate >= 0),
-            ("max_total_mb", self.max_total_mb > 0),
-            ("max_flights", self.max_flights >= 1),
-            ("min_free_mb", self.min_free_mb >= 0),
-            ("fsync_interval", self.fsync_interval > 0),
-            ("frame_queue", self.frame_queue >= 1),
-            ("record_queue", self.record_queue >= 1),
-        ]
-        for name, ok in checks:
-            if not ok:
-                raise RecorderError(f"recorder.{name}: out of range, got {getattr(self, name)!r}")
+#: Frames waiting for the encoder thread before new ones are dropped (and counted).
+FRAME_QUEUE = 64
+#: Steps, cycles, events and tlog packets waiting for the writer thread before new ones are dropped.
+RECORD_QUEUE = 20000
 
 
 # ------------------------------------------------------------------------------- serialisation
@@ -292,15 +264,20 @@ class FlightRecorder:
     def __init__(self, root: str | os.PathLike[str], config: AppConfig, clock: Clock,
                  recorder_config: RecorderConfig | None = None, *,
                  wall_time: Callable[[], float] = time.time, name: str | None = None) -> None:
+        """`recorder_config` defaults to `config.recorder` (the `[recorder]` section); RecorderError if
+        it is out of range (checked like a config file, since it may have been built in code)."""
         self.root = Path(root)
         self.config = config
         self.clock = clock
-        self.rc = recorder_config or RecorderConfig()
+        try:
+            self.rc = validate_section("recorder", recorder_config or config.recorder)
+        except ConfigError as exc:
+            raise RecorderError(str(exc)) from exc
         self._wall = wall_time
         self._name = name
         self.path: Path | None = None
-        self._frames: queue.Queue[tuple[int, Frame, float] | None] = queue.Queue(self.rc.frame_queue)
-        self._records: queue.Queue[tuple[str, Any] | None] = queue.Queue(self.rc.record_queue)
+        self._frames: queue.Queue[tuple[int, Frame, float] | None] = queue.Queue(FRAME_QUEUE)
+        self._records: queue.Queue[tuple[str, Any] | None] = queue.Queue(RECORD_QUEUE)
         self._thread: threading.Thread | None = None
         self._frame_thread: threading.Thread | None = None
         self._lock = threading.Lock()  # the current step (pipeline hooks); never held during I/O
@@ -357,8 +334,7 @@ class FlightRecorder:
             self._files["frames.csv"] = csv_file
             self._frames_csv = csv.writer(csv_file)
             self._frames_csv.writerow(["index", "seq", "t_capture", "t_read", "offset", "length"])
-            if self.rc.tlog:
-                self._files["link.tlog"] = open(path / "link.tlog", "ab")  # noqa: SIM115
+            self._files["link.tlog"] = open(path / "link.tlog", "ab")  # noqa: SIM115
         except OSError as exc:
             self._close_files()
             raise RecorderError(f"flight folder {path}: {exc.strerror or exc}") from exc
@@ -402,7 +378,7 @@ class FlightRecorder:
 
     def attach_link(self, link: Any) -> None:
         """Write the messages the link receives to link.tlog (through its `on(msg_type, handler)`)."""
-        if not self.rc.tlog or not hasattr(link, "on"):
+        if not hasattr(link, "on"):
             return
         for name in TLOG_MESSAGES:
             self._unsubscribe.append(link.on(name, self._on_message))
@@ -721,8 +697,8 @@ def open_recorder(config: AppConfig, pipeline: Any) -> FlightRecorder | None:
     supervisor's link too: it sends the setpoints). Returns the recorder (a sink with `stop()`), or
     None with a warning if the folder cannot be made: a flight without a record still flies.
     """
-    rec = FlightRecorder(config.machine.record_dir, config, pipeline.clock)
     try:
+        rec = FlightRecorder(config.machine.record_dir, config, pipeline.clock)
         rec.start()
     except RecorderError as exc:
         log.warning("not recording: %s", exc)

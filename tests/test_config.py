@@ -6,7 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from app.config import AppConfig, ControllerConfig, default_toml, load_config
+from app.config import (
+    AppConfig,
+    ControllerConfig,
+    RecorderConfig,
+    default_toml,
+    load_config,
+    validate_section,
+)
 from app.errors import ConfigError
 
 
@@ -65,6 +72,10 @@ params = { xi = 5 }
     ("[machine.zenoh]\nlisten = \"tcp/127.0.0.1:1\"\n", "machine.zenoh.listen: must be a list of strings"),
     ("[machine.zenoh]\nlisten_on = []\n", "machine.zenoh.listen_on: unknown key"),
     ("[smoother]\nmodel = \"kalman\"\n", "smoother.model: must be one of cv, ca"),
+    ("[recorder]\nframe_format = \"gif\"\n", "recorder.frame_format: must be one of jpeg, png; got 'gif'"),
+    ("[recorder]\njpeg_quality = 0\n", "recorder.jpeg_quality: must be in [1, 100], got 0"),
+    ("[recorder]\nfsync_interval = 0\n", "recorder.fsync_interval: must be in (0, 60], got 0"),
+    ("[recorder]\ntlog = false\n", "recorder.tlog: unknown key"),
     ("controller = 3\n", "controller: must be a table"),
     ("[controller\n", "not valid TOML"),
 ])
@@ -98,3 +109,11 @@ def test_deploy_config_loads() -> None:
     if not path.exists():
         pytest.skip("deploy/config.toml not in this tree")
     assert load_config(path).machine.source_component == 100
+
+
+def test_recorder_section_loads_and_checks_code_built_values(tmp_path: Path) -> None:
+    cfg = load_config(write(tmp_path, "[recorder]\nframe_format = \"png\"\nmax_flights = 3\n"))
+    assert cfg.recorder == RecorderConfig(frame_format="png", max_flights=3)
+    assert validate_section("recorder", cfg.recorder) is cfg.recorder
+    with pytest.raises(ConfigError, match=r"recorder\.max_flights: must be in \[1, 100000\], got 0"):
+        validate_section("recorder", RecorderConfig(max_flights=0))

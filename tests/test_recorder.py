@@ -218,7 +218,7 @@ def test_config_to_toml_round_trips_every_key(tmp_path: Path) -> None:
 
 
 def test_full_disk_stops_frames_with_a_warning_but_not_the_follow(tmp_path: Path) -> None:
-    rc = RecorderConfig(frame_format="jpeg", min_free_mb=1e12)  # "the disk is full" from the first check
+    rc = RecorderConfig(frame_format="jpeg", min_free_mb=1e9)  # "the disk is full" from the first check
     f = record_flight(tmp_path, frames=40, recorder_config=rc)
     events = _jsonl(f.path / "events.jsonl")
     assert any("frames no longer recorded" in e["text"] for e in events)
@@ -272,11 +272,24 @@ def test_rotation_keeps_the_newest_flights(tmp_path: Path) -> None:
     assert sorted(p.name for p in root.iterdir()) == made[-2:]
 
 
+def test_the_recorder_section_of_the_config_is_what_it_uses(tmp_path: Path) -> None:
+    base = load_config(None)
+    cfg = replace(base, recorder=replace(base.recorder, frame_format="png", png_compression=3))
+    rec = FlightRecorder(tmp_path / "flights", cfg, ManualClock())
+    path = rec.start()
+    rec.stop()
+    meta = json.loads((path / "meta.json").read_text())
+    assert meta["frame_format"] == "png" and meta["frames_file"] == "frames.pngs"
+    assert meta["recorder"]["png_compression"] == 3
+    assert load_config(path / "config.toml").recorder == cfg.recorder
+
+
 def test_bad_settings_and_unwritable_root_are_clear_errors(tmp_path: Path) -> None:
-    with pytest.raises(RecorderError, match="jpeg_quality"):
-        RecorderConfig(jpeg_quality=0)
-    with pytest.raises(RecorderError, match="frame_format"):
-        RecorderConfig(frame_format="gif")
+    cfg = load_config(None)
+    with pytest.raises(RecorderError, match=r"recorder\.jpeg_quality: must be in \[1, 100\], got 0"):
+        FlightRecorder(tmp_path, cfg, ManualClock(), RecorderConfig(jpeg_quality=0))
+    with pytest.raises(RecorderError, match="recorder.frame_format: must be one of jpeg, png"):
+        FlightRecorder(tmp_path, replace(cfg, recorder=RecorderConfig(frame_format="gif")), ManualClock())
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
     with pytest.raises(RecorderError, match="record dir"):
