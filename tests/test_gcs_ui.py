@@ -564,6 +564,7 @@ OVERLAY_PROBE = """() => {
 }"""
 
 
+@pytest.mark.slow
 def test_browser_watch_draw_follow_and_stop(vehicle: ScriptedVehicle, ui: GcsUi, browser: Any) -> None:
     ARTEFACTS.mkdir(parents=True, exist_ok=True)
     # bypass_csp: the page forbids eval, which Playwright needs for its own probes (not the page)
@@ -802,6 +803,7 @@ def harness() -> Iterator[HarnessVehicle]:
         rig.stop()
 
 
+@pytest.mark.slow
 def test_browser_against_the_harness_vehicle(harness: HarnessVehicle, browser: Any) -> None:
     """Issue 9's "Done when" against the real app: mock ArduCopter + FollowPipeline + app.telemetry."""
     from app.records import SafetyState
