@@ -258,8 +258,9 @@ class _Step:
 
 class FlightRecorder:
     """One flight folder. Use: `rec = FlightRecorder(root, config, clock); rec.start();
-    source, tracker, link = rec.instrument(source, tracker, link)`; pass `rec` as a pipeline sink;
-    `rec.attach_link(link)` for the tlog; `rec.stop()` at the end (joins the writer thread)."""
+    source, tracker, link = rec.instrument(source, tracker, link)`, build the pipeline with those and
+    `rec.wrap_clock(clock)`, pass `rec` as a pipeline sink; `rec.attach_link(link)` for the tlog;
+    `rec.stop()` at the end (joins the writer threads). app.service does exactly this."""
 
     def __init__(self, root: str | os.PathLike[str], config: AppConfig, clock: Clock,
                  recorder_config: RecorderConfig | None = None, *,
@@ -690,24 +691,18 @@ def _folder_mb(path: Path) -> float:
     return total / 1e6
 
 
-def open_recorder(config: AppConfig, pipeline: Any) -> FlightRecorder | None:
-    """What `app.service` calls when machine.record_dir is set: start a recorder on a built pipeline.
+def open_recorder(config: AppConfig, clock: Clock) -> FlightRecorder | None:
+    """What `app.service` calls when machine.record_dir is set, before it builds the pipeline.
 
-    The pipeline already holds its source, tracker and link, so they are wrapped in place (the
-    supervisor's link too: it sends the setpoints). Returns the recorder (a sink with `stop()`), or
-    None with a warning if the folder cannot be made: a flight without a record still flies.
+    Returns a started recorder (settings from `config.recorder`), or None with a warning if the
+    settings are bad or the folder cannot be made: a flight without a record still flies. The caller
+    builds the pipeline with `rec.instrument(source, tracker, link)` and `rec.wrap_clock(clock)`, then
+    `rec.attach_link(link)`, `rec.follow_config(pipeline)` and `pipeline.add_sink(rec)`.
     """
     try:
-        rec = FlightRecorder(config.machine.record_dir, config, pipeline.clock)
+        rec = FlightRecorder(config.machine.record_dir, config, clock)
         rec.start()
     except RecorderError as exc:
         log.warning("not recording: %s", exc)
         return None
-    source, tracker, link = rec.instrument(pipeline.source, pipeline.tracker, pipeline.link)
-    pipeline.source, pipeline.tracker, pipeline.link = source, tracker, link
-    pipeline.clock = rec.wrap_clock(pipeline.clock)
-    if hasattr(pipeline, "supervisor") and hasattr(pipeline.supervisor, "_link"):
-        pipeline.supervisor._link = link  # the supervisor is the one that sends
-    rec.attach_link(link.inner)
-    rec.follow_config(pipeline)
     return rec

@@ -170,7 +170,19 @@ class FollowService:
                 raise ServiceError(f"link {cfg.machine.link}: {exc}") from exc
             self._started.append("link")
         self._link = link
-        self.pipeline = FollowPipeline(cfg, source, self._tracker, link, self.clock)
+        # The recorder comes first: the pipeline is built on its instrumented parts (and clock), so
+        # nothing is swapped behind the pipeline's back afterwards.
+        parts: tuple[Any, Any, Any] = (source, self._tracker, link)
+        clock = self.clock
+        self.recorder = self._open_recorder()
+        if self.recorder is not None:
+            parts = self.recorder.instrument(*parts)
+            clock = self.recorder.wrap_clock(clock)
+        self.pipeline = FollowPipeline(cfg, *parts, clock)
+        if self.recorder is not None:
+            self.recorder.attach_link(link)  # link.tlog: every MAVLink byte in and out
+            self.recorder.follow_config(self.pipeline)
+            self.pipeline.add_sink(self.recorder)
         self.pipeline.attach_link_handlers()
         self.pipeline.supervisor.add_listener(lambda old, new, why: self._status(f"{new.value}: {why}"))
         if cfg.telemetry.enabled:
@@ -180,7 +192,6 @@ class FollowService:
             self.pipeline.add_sink(self.telemetry.sink)
             self.telemetry.start()
             self._started.append("telemetry")
-        self._add_recorder()
         if run_pipeline:
             self.pipeline.start()
         self._started.append("pipeline")
@@ -188,20 +199,18 @@ class FollowService:
                             f"tracker {getattr(self._tracker, 'name', '?')}, link {cfg.machine.link})")
         log.info("follow service up (vehicle %s)", cfg.machine.vehicle_id)
 
-    def _add_recorder(self) -> None:
-        """Flight recording when machine.record_dir is set and the recorder (app/recorder.py) is built."""
+    def _open_recorder(self) -> Any:
+        """A started FlightRecorder when machine.record_dir is set, else None (also, with a warning,
+        when the folder cannot be made: a flight without a record still flies)."""
         if not self.config.machine.record_dir:
-            return
-        try:
-            from app.recorder import open_recorder
-        except ImportError:
-            log.warning("machine.record_dir is set but app.recorder is not part of this build: not recording")
-            return
-        self.recorder = open_recorder(self.config, self.pipeline)  # None (with a warning) if it cannot record
-        if self.recorder is not None:
-            self.pipeline.add_sink(self.recorder)
+            return None
+        from app.recorder import open_recorder
+
+        rec = open_recorder(self.config, self.clock)
+        if rec is not None:
             self._started.append("recorder")
-            log.info("recording to %s", getattr(self.recorder, "path", self.config.machine.record_dir))
+            log.info("recording to %s", rec.path)
+        return rec
 
     def request_stop(self) -> None:
         """From a signal handler or another thread: make `run_forever()` return."""

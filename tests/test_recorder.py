@@ -296,8 +296,8 @@ def test_bad_settings_and_unwritable_root_are_clear_errors(tmp_path: Path) -> No
         FlightRecorder(blocker / "flights", load_config(None), ManualClock()).start()
 
 
-def test_open_recorder_wraps_a_built_pipeline(tmp_path: Path) -> None:
-    """What app.service calls: the pipeline's parts are wrapped in place and the sink records."""
+def test_open_recorder_before_the_pipeline(tmp_path: Path) -> None:
+    """What app.service does: open the recorder, build the pipeline on its parts; a bad folder is no record."""
     from drivers.frames import Frame
     from drivers.vehicle import VehicleState
     from tracker.base import NullTracker
@@ -331,11 +331,14 @@ def test_open_recorder_wraps_a_built_pipeline(tmp_path: Path) -> None:
 
     clock = ManualClock(0.0)
     cfg = load_config(None)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    assert open_recorder(replace(cfg, machine=replace(cfg.machine, record_dir=str(blocker / "rec"))), clock) is None
     cfg = replace(cfg, machine=replace(cfg.machine, record_dir=str(tmp_path / "rec")))
-    pipeline = FollowPipeline(cfg, Source(), NullTracker(), Link(), clock)
-    rec = open_recorder(cfg, pipeline)
+    rec = open_recorder(cfg, clock)
     assert rec is not None
-    pipeline.add_sink(rec)
+    pipeline = FollowPipeline(cfg, *rec.instrument(Source(), NullTracker(), Link()), rec.wrap_clock(clock), sinks=[rec])
+    assert pipeline.supervisor.link is pipeline.link  # the supervisor sends through the recording link
     for _ in range(3):
         pipeline.step()
         clock.advance(0.1)
@@ -343,6 +346,7 @@ def test_open_recorder_wraps_a_built_pipeline(tmp_path: Path) -> None:
     assert rec.path is not None
     steps = _jsonl(rec.path / "steps.jsonl")
     assert [s["seq"] for s in steps] == [1, 2, 3]
+    assert all(s["clock"] for s in steps)  # the pipeline read the recording clock
     assert len(_jsonl(rec.path / "cycles.jsonl")) == 3
 
 

@@ -187,7 +187,7 @@ def test_a_harness_flight_replays_identically_and_differs_with_another_tracker(t
                                           name="harness")
                 self.rec.start()
                 p.source, p.tracker, p.link = self.rec.instrument(p.source, p.tracker, p.link)
-                p.supervisor._link = p.link
+                p.supervisor.link = p.link  # the harness built its pipeline first
                 p.clock = self.rec.wrap_clock(p.clock)
                 p.add_sink(self.rec)
                 self.rec.attach_link(p.link.inner)

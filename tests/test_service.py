@@ -248,18 +248,41 @@ def test_doctor_reports_each_part(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 
 def test_record_dir_records_the_flight(tmp_path: Path) -> None:
+    """The service builds its pipeline on the recorder's parts: every setpoint the supervisor sends (the
+    copter counts them on the wire), including the final zero at stop, is in the record."""
+    import json
+
+    from test_safety import DT, H, W
+
+    from drivers.vehicle import TrackCommand, TrackCommandKind
+
     cfg = AppConfig().with_value("telemetry.enabled", False).with_value("machine.record_dir", str(tmp_path))
     for rig in make_rig(cfg):
         service = FollowService(cfg, rig.clock, RecordingNotifier(), source=rig.source, tracker=rig.tracker,
                                 link=rig.link)
         service.start(run_pipeline=False)
         assert service.recorder is not None
-        for _ in range(3):
-            rig.clock.advance(1 / 30)
+        mark = rig.copter.mark()
+        rig.tracker.box = (300.0, 110.0, 60.0, 60.0)
+        service.pipeline.step()
+        ok, why = service.pipeline.engage(TrackCommand(TrackCommandKind.RECTANGLE, 300 / W, 110 / H, 360 / W,
+                                                       170 / H))
+        assert ok, why
+        for _ in range(8):
+            rig.clock.advance(DT)
+            if rig.link.state.heartbeat_age(rig.clock.now()) > 0.5:
+                rig.sync_vehicle()
             service.pipeline.step()
-        service.stop()
-        cycles = list(tmp_path.glob("*/cycles.jsonl"))
-        assert len(cycles) == 1 and len(cycles[0].read_text().splitlines()) == 3
+        assert service.pipeline.state is SafetyState.ENGAGED
+        service.stop()  # the zero setpoint, then the recorder is closed
+        on_wire = rig.copter.setpoints(mark, rig.flush())
+        flights = list(tmp_path.glob("*/steps.jsonl"))
+        assert len(flights) == 1
+        steps = [json.loads(line) for line in flights[0].read_text().splitlines()]
+        assert [s["seq"] for s in steps] == list(range(1, 10))
+        sent = [sp for s in steps for sp in s.get("sent", [])]
+        assert len(sent) == len(on_wire) >= 3 and sent[-1]["type"] == "stop"  # 10 Hz of 30 fps, then the zero
+        assert len((flights[0].parent / "cycles.jsonl").read_text().splitlines()) == 9
 
 
 def test_command_line_overrides() -> None:
