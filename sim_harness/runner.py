@@ -482,9 +482,11 @@ class ClosedLoop:
         bar = _progress(ticks, f"sim {self.scenario.name}", self.options.progress)
         try:
             for _ in range(ticks):
-                # Events first: the pipeline's engage needs the frame the operator looked at (previous tick).
-                done = self._tick(camera, result, records, done)
+                # Time moves first, then the events due at the new time (the operator acts on the frame
+                # shown last tick), then the vehicle and the app: what happens at one time stamp happens
+                # in that order, so a setpoint stamped with an event's time came after the event.
                 clock.advance(period)
+                done = self._tick(camera, result, records, done)
                 self.vehicle.update()
                 if not self._sync():
                     result.sync_timeouts += 1

@@ -64,6 +64,14 @@ def test_pilot_mode_change_is_seen_within_a_heartbeat_and_never_undone(flown: Ca
     assert states_after_back == {SafetyState.IDLE}
 
 
+def test_operator_stop_sends_one_zero_then_nothing(flown: Callable[[str], SimResult]) -> None:
+    result = flown("operator-stop")
+    t_stop = next(e.t for e in result.events if e.kind == "stop")
+    after = [s for s in result.setpoints if s.t >= t_stop]  # same time stamp: after the event (runner order)
+    assert len(after) == 1 and not after[0].moving and after[0].accepted
+    assert after[0].fields["vx"] == 0.0 and after[0].fields["yaw_rate"] == 0.0
+
+
 def test_ground_station_garbage_is_refused_on_both_command_paths(flown: Callable[[str], SimResult]) -> None:
     scenario = get_scenario("gcs-spam")
     result = flown("gcs-spam")
