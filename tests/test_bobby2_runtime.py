@@ -217,7 +217,7 @@ def test_adaptive_dropping_after_an_overrun(toy_dir, budget, expected):
 
 
 def test_redetection_widens_then_relocks(toy_dir):
-    t = make(toy_dir)
+    t = make(toy_dir, redetect_patience=0, redetect_min_target_px=0.0)
     c = (120.0, 100.0)
     t.init(scene(c), box_of(c))
     for _ in range(3):
@@ -416,3 +416,22 @@ def test_drop_after_refresh_amortises_the_exemplar_run(toy_dir):
     # tracked frames count towards xi: refresh on tracked frames 3, 6, 9, ... each followed by a drop
     assert [k for k, r in enumerate(refreshed, 1) if r] == [3, 7, 11]
     assert [k for k, d in enumerate(dropped, 1) if d] == [4, 8, 12]
+
+
+def test_redetection_waits_patience_and_keeps_the_target_visible(toy_dir):
+    t = make(toy_dir, redetect_patience=3, redetect_min_target_px=10.0)
+    c = (320.0, 240.0)
+    t.init(scene(c), box_of(c))
+    t.update(scene(c))
+    sides = []
+    for _ in range(12):
+        t.update(scene(None))
+        sides.append(t.search_side)
+    normal = sides[0]  # the frame that noticed the loss was searched normally
+    # ...then 3 patient frames at the normal size, then 1.5x per frame...
+    assert sides[:4] == pytest.approx([normal] * 4, rel=1e-9)
+    assert sides[4] == pytest.approx(normal * 1.5, rel=1e-9)
+    # ...capped where the ~40-px target would be 10 px in the 64-px crop: side 40 * 64 / 10 = 256.
+    assert max(sides) == pytest.approx(256.0, rel=0.01)
+    r = t.update(scene(c))  # back where it was: found again inside the capped window
+    assert r.present and iou(r.box, box_of(c)) > 0.6

@@ -71,6 +71,12 @@ class Bobby2Params:
     """Smallest box side (frame pixels) the tracker reports."""
 
     # --- re-detection (lost target) ---
+    redetect_patience: int = 5
+    """Lost frames searched at the normal size before widening: an objectness dip on a hard frame
+    must not blow the window up (measured: widening at once lost a 4-pixel truck for good)."""
+    redetect_min_target_px: float = 12.0
+    """Stop widening where the target would shrink below this many pixels in the search crop: the
+    network cannot find it smaller, so a wider window only adds look-alikes."""
     redetect_growth: float = 1.5
     """Search side grows by this factor per lost frame (DaSiamRPN-LT style)..."""
     redetect_max_steps: int = 12
@@ -111,6 +117,10 @@ class Bobby2Params:
             raise bad("min_size", "must be > 0")
         if self.redetect_growth < 1.0:
             raise bad("redetect_growth", "must be >= 1")
+        if self.redetect_patience < 0:
+            raise bad("redetect_patience", "must be >= 0")
+        if self.redetect_min_target_px < 0:
+            raise bad("redetect_min_target_px", "must be >= 0")
         if self.redetect_max_steps < 0:
             raise bad("redetect_max_steps", "must be >= 0")
 

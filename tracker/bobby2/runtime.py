@@ -265,9 +265,14 @@ class Bobby2Tracker:
         w, h = self._size
         side = context_side(w, h, self.context) * spec.search_size / spec.exemplar_size
         center = self._center
-        if self._lost > 0:
-            cover = float(max(W, H))
-            side = min(side * p.redetect_growth ** min(self._lost, p.redetect_max_steps), max(cover, side))
+        steps = min(self._lost - p.redetect_patience, p.redetect_max_steps)
+        if self._lost > 0 and steps > 0:
+            normal = side
+            side *= p.redetect_growth**steps
+            side = min(side, float(max(W, H)))  # the square that sees the whole frame
+            if p.redetect_min_target_px > 0:  # ...unless the target would vanish in it
+                side = min(side, max(w, h) * spec.search_size / p.redetect_min_target_px)
+            side = max(side, normal)
             # Keep a widened window inside the frame (no search area wasted on padding); at full
             # size it is centred on the frame and sees all of it.
             cx = W / 2.0 if side >= W else min(max(center[0], side / 2.0), W - side / 2.0)
@@ -296,8 +301,10 @@ class Bobby2Tracker:
             obj = 0.0
         obj = min(max(obj, 0.0), 1.0)
         relocking = self._lost > 0
+        widened = relocking and self._lost > p.redetect_patience  # the window is off the last position
         if self._decoder is not None and self._redetect_decoder is not None:
-            decoder = self._redetect_decoder if relocking else self._decoder
+            # In a widened window the target can be anywhere: no cosine window pulling to the centre.
+            decoder = self._redetect_decoder if widened else self._decoder
             prop = decoder.decode(outs[1], outs[2], self._size[0] * scale, self._size[1] * scale)
         else:
             prop = decode_box(outs[1])
@@ -306,7 +313,7 @@ class Bobby2Tracker:
             threshold = max(threshold, p.relock_threshold)
         present = obj >= threshold
         if present:
-            self._accept(prop, center, scale, W, H, relocking)
+            self._accept(prop, center, scale, W, H, relocking, widened)
         else:
             self._lost += 1
             self._velocity = (0.0, 0.0)
@@ -330,12 +337,14 @@ class Bobby2Tracker:
         }
         return TrackResult(self._reported_box(W, H), obj, present)
 
-    def _accept(self, prop: Proposal, center: tuple[float, float], scale: float, W: int, H: int, relocking: bool) -> None:
-        """Move the belief to the proposal (size smoothed unless re-locking) and update the velocity."""
+    def _accept(
+        self, prop: Proposal, center: tuple[float, float], scale: float, W: int, H: int, relocking: bool, widened: bool
+    ) -> None:
+        """Move the belief to the proposal (size smoothed unless re-locked from a widened window)."""
         bx, by, bw, bh = box_from_crop((prop.cx - prop.w / 2.0, prop.cy - prop.h / 2.0, prop.w, prop.h), center, scale, self.spec.search_size)
         cx = min(max(bx + bw / 2.0, 0.0), float(W))
         cy = min(max(by + bh / 2.0, 0.0), float(H))
-        lr = 1.0 if relocking else prop.lr
+        lr = 1.0 if widened else prop.lr
         w = self._size[0] * (1.0 - lr) + bw * lr
         h = self._size[1] * (1.0 - lr) + bh * lr
         m = self.params.min_size
