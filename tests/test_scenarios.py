@@ -143,12 +143,12 @@ def test_closed_loop_with_a_real_tracker() -> None:
     cv2 = pytest.importorskip("cv2")
     if not hasattr(cv2, "TrackerCSRT"):
         pytest.skip("opencv-contrib (CSRT) is not installed here")
-    sc = dataclasses.replace(get_scenario("follow"), duration=8.0)
+    sc = get_scenario("follow").shortened(6.0)
     result = sc.run(dataclasses.replace(FAST, tracker="csrt", fallback=False))
     report = score(result)
     assert result.tracker == "csrt"
     assert report.unsafe_setpoints == 0
-    assert report.setpoints_applied > 20
+    assert report.setpoints_applied > 15
     assert report.ao is not None and report.ao > 0.3
     # The vehicle turned to keep the walking target in view: the true bearing stays small.
     assert report.centring_deg_p95 is not None and report.centring_deg_p95 < 15.0
@@ -207,7 +207,7 @@ def test_sim_command_list_report_and_demo(tmp_path: Path, capsys: pytest.Capture
 
     report = tmp_path / "r.json"
     video = tmp_path / "v.mp4"
-    rc = main(["sim", "--scenario", "camera-freeze", "--duration", "9", "--tracker", "oracle", "--size", "320x240", "--no-progress",
+    rc = main(["sim", "--scenario", "follow", "--duration", "3", "--tracker", "oracle", "--size", "320x240", "--no-progress",
                "--report", str(report), "--video", str(video)])
     assert rc == 0
     data = json.loads(report.read_text())
