@@ -60,7 +60,7 @@ class _Faults:
         return self.drop_from <= now < self.drop_until
 
 
-class _ClockedSource:
+class ClockedCamera:
     """Shared frame pacing, fault handling, stats and truth bookkeeping."""
 
     def __init__(self, clock: Clock, fps: float) -> None:
@@ -144,7 +144,7 @@ class _ClockedSource:
         return self._last_truth
 
 
-class ProceduralCamera(_ClockedSource):
+class ProceduralCamera(ClockedCamera):
     """The procedural scene seen from `pose_fn()` (the mock vehicle's true pose) at the clock's time."""
 
     def __init__(self, renderer: SceneRenderer, pose_fn: PoseFn, clock: Clock, fps: float = 15.0,
@@ -218,7 +218,7 @@ class Footage:
         return img
 
 
-class FootageCamera(_ClockedSource):
+class FootageCamera(ClockedCamera):
     """Footage through a virtual pan: a `view`-sized window moved by the vehicle's yaw/pitch change.
 
     The window keeps the app's horizontal FOV: its focal length is (window width / 2) / tan(hfov / 2),

@@ -11,7 +11,7 @@ import logging
 from collections.abc import Callable
 
 from drivers.clock import Clock
-from sim_harness.cameras import _ClockedSource
+from sim_harness.cameras import ClockedCamera
 from sim_harness.mock_vehicle import MockVehicle
 
 log = logging.getLogger(__name__)
@@ -20,7 +20,7 @@ log = logging.getLogger(__name__)
 class FaultInjector:
     """Schedules faults on the injected clock; call `tick()` once per harness step to end them on time."""
 
-    def __init__(self, vehicle: MockVehicle, camera: _ClockedSource, clock: Clock) -> None:
+    def __init__(self, vehicle: MockVehicle, camera: ClockedCamera, clock: Clock) -> None:
         self.vehicle = vehicle
         self.camera = camera
         self.clock = clock

@@ -37,7 +37,7 @@ from app.records import CycleRecord
 from drivers.clock import Clock, ManualClock, MonotonicClock
 from drivers.mavlink_link import LinkConfig, MavLink
 from drivers.vehicle import TrackCommand, TrackCommandKind
-from sim_harness.cameras import Footage, FootageCamera, FrameTruth, ProceduralCamera, _ClockedSource
+from sim_harness.cameras import ClockedCamera, Footage, FootageCamera, FrameTruth, ProceduralCamera
 from sim_harness.faults import FaultInjector
 from sim_harness.mock_vehicle import MockVehicle, MockVehicleConfig, SetpointRecord, VehicleSnapshot
 from sim_harness.scenarios import Event, Scenario
@@ -110,7 +110,7 @@ class OracleTracker:
 
     name = "oracle"
 
-    def __init__(self, camera: _ClockedSource) -> None:
+    def __init__(self, camera: ClockedCamera) -> None:
         self._camera = camera
         self._box: Box | None = None
 
@@ -127,7 +127,7 @@ class OracleTracker:
         return TrackResult(self._box or (0.0, 0.0, 1.0, 1.0), 0.0, False)
 
 
-def build_sim_tracker(options: RunOptions, camera: _ClockedSource) -> tuple[Tracker, str, str]:
+def build_sim_tracker(options: RunOptions, camera: ClockedCamera) -> tuple[Tracker, str, str]:
     """(tracker, its name, a note on any fallback taken)."""
     from tracker.registry import build_tracker
 
@@ -180,7 +180,7 @@ class ClosedLoop:
         self._spam_until = -math.inf
 
     # ------------------------------------------------------------------ setup
-    def _make_camera(self) -> tuple[_ClockedSource, CameraModel, float | None]:
+    def _make_camera(self) -> tuple[ClockedCamera, CameraModel, float | None]:
         sc = self.scenario
         if sc.footage is not None:
             footage = Footage.from_folder(sc.footage, sc.fps) if sc.footage.is_dir() else Footage.from_video(sc.footage)
@@ -293,7 +293,7 @@ class ClosedLoop:
     def _now(self) -> float:
         return self.clock.now()
 
-    def _engage_command(self, camera: _ClockedSource) -> TrackCommand | None:
+    def _engage_command(self, camera: ClockedCamera) -> TrackCommand | None:
         """The operator's box: around the true target, or the scenario's `init_box` for footage without truth."""
         truth = camera.last_truth
         if camera.last_image is None:
@@ -310,7 +310,7 @@ class ClosedLoop:
         x2, y2 = min(1.0, (x + bw * (1 + pad)) / w), min(1.0, (y + bh * (1 + pad)) / h)
         return TrackCommand(TrackCommandKind.RECTANGLE, x1, y1, x2, y2, source="zenoh")
 
-    def _apply(self, ev: Event, camera: _ClockedSource, result: SimResult) -> None:
+    def _apply(self, ev: Event, camera: ClockedCamera, result: SimResult) -> None:
         pipeline = self._pipe()
         now = self._now()
         kind = ev.kind
@@ -346,7 +346,7 @@ class ClosedLoop:
                  "" if accepted is None else f" (accepted={accepted})")
         result.events.append(AppliedEvent(now, kind, detail, accepted))
 
-    def _spam(self, camera: _ClockedSource) -> None:
+    def _spam(self, camera: ClockedCamera) -> None:
         """Follow and set commands 5x per frame over zenoh's path, and one TRACK_RECTANGLE over MAVLink."""
         pipeline = self._pipe()
         cmd = self._engage_command(camera)
@@ -451,7 +451,7 @@ class ClosedLoop:
         events = sorted(self.scenario.events, key=lambda e: e.t)
         return [e for e in events[done:] if e.t <= t_rel + 1e-9]
 
-    def _tick(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord], done: int) -> int:
+    def _tick(self, camera: ClockedCamera, result: SimResult, records: list[CycleRecord], done: int) -> int:
         """Events and pending actions due now; returns the number of scenario events applied so far."""
         now = self._now()
         self._faults().tick()
@@ -462,7 +462,7 @@ class ClosedLoop:
             self._spam(camera)
         return done
 
-    def _hooks(self, camera: _ClockedSource, record: CycleRecord | None, result: SimResult) -> None:
+    def _hooks(self, camera: ClockedCamera, record: CycleRecord | None, result: SimResult) -> None:
         snap = self.vehicle.snapshot()
         result.snapshots.append(snap)
         if record is None or record.seq is None or camera.last_image is None:
@@ -471,7 +471,7 @@ class ClosedLoop:
         for hook in self.frame_hooks:
             hook(camera.last_image, record, truth, snap, self._now() - result.t_start)
 
-    def _run_stepped(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord]) -> None:
+    def _run_stepped(self, camera: ClockedCamera, result: SimResult, records: list[CycleRecord]) -> None:
         pipeline = self._pipe()
         clock = self.clock
         if not isinstance(clock, ManualClock):
@@ -503,7 +503,7 @@ class ClosedLoop:
             if bar is not None:
                 bar.close()
 
-    def _run_realtime(self, camera: _ClockedSource, result: SimResult, records: list[CycleRecord]) -> None:
+    def _run_realtime(self, camera: ClockedCamera, result: SimResult, records: list[CycleRecord]) -> None:
         pipeline = self._pipe()
         self.vehicle.start()
         pipeline.start()
