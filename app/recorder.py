@@ -12,7 +12,8 @@ A flight folder (`<record_dir>/<YYYYmmdd-HHMMSS>/`) holds:
   pipeline saw, tracker init / result, and every setpoint and stop actually sent to the link |
 | `cycles.jsonl` | every `CycleRecord` (`to_dict()`), with the step index |
 | `events.jsonl` | state transitions, engage/disengage notes, config changes, recorder warnings |
-| `link.tlog` | the MAVLink messages the link received (standard tlog: 8-byte µs time + packet) |
+| `link.tlog` | every MAVLink packet the link received and sent, in order (standard tlog: 8-byte
+  big-endian µs wall time + the raw packet; MAVProxy, pymavlink and `app.logs` read it) |
 
 Why not `cv2.VideoWriter`: an AVI/MP4 needs its index written at close, so a power cut can lose the
 whole file. Concatenated JPEGs with byte offsets are append-only (a cut loses at most the frame being
@@ -60,15 +61,6 @@ log = logging.getLogger(__name__)
 
 FORMAT = "tu3-flight"
 FORMAT_VERSION = 1
-
-#: Messages written to link.tlog (the link has one handler per type; these are what replay and
-#: the autopilot-side timeline need, plus what helps debugging).
-TLOG_MESSAGES = (
-    "HEARTBEAT", "ATTITUDE", "SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "STATUSTEXT",
-    "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK", "SYSTEM_TIME", "RADIO_STATUS", "EKF_STATUS_REPORT",
-    "VFR_HUD", "GPS_RAW_INT",
-)
-
 
 class RecorderError(Exception):
     """A recorder setting is invalid or the flight folder cannot be created (names the setting/path)."""
@@ -378,11 +370,16 @@ class FlightRecorder:
         return RecordingClock(clock, self)
 
     def attach_link(self, link: Any) -> None:
-        """Write the messages the link receives to link.tlog (through its `on(msg_type, handler)`)."""
-        if not hasattr(link, "on"):
+        """Write every packet the link receives and sends to link.tlog (through its `on_bytes` hook).
+
+        Both directions matter for debugging: the setpoints, ACKs and STATUSTEXTs we sent sit between
+        the autopilot's messages exactly as they went out. A link without the hook (a test double)
+        gives an empty tlog."""
+        on_bytes = getattr(link, "on_bytes", None)
+        if on_bytes is None:
+            log.info("flight recorder: %s has no on_bytes hook; link.tlog stays empty", type(link).__name__)
             return
-        for name in TLOG_MESSAGES:
-            self._unsubscribe.append(link.on(name, self._on_message))
+        self._unsubscribe.append(on_bytes(self._on_bytes))
 
     def follow_config(self, pipeline: Any) -> None:
         """Log config changes made in flight ({"cmd": "set"}) as events, so replay applies them too."""
@@ -461,12 +458,14 @@ class FlightRecorder:
     def event(self, kind: str, text: str, step: int | None = None, **extra: Any) -> None:
         self._put(("event", {"t": self.clock.now(), "step": step, "kind": kind, "text": text, **extra}))
 
-    def _on_message(self, msg: Any) -> None:
+    def _on_bytes(self, direction: str, data: bytes) -> None:
+        """The link's raw-bytes hook ("in" on its reader thread, "out" under its writer lock): queue only."""
+        if not self.recording:
+            return
         try:
-            buf = bytes(msg.get_msgbuf())
-            self._put(("tlog", (self.clock.now() + self._clock_offset, buf)))
+            self._put(("tlog", (self.clock.now() + self._clock_offset, data)))
         except Exception:  # noqa: BLE001
-            self._fail("recording a MAVLink message failed")
+            self._fail("recording a MAVLink packet failed")
 
     # ---------------------------------------------------------------- internals
     def _frames_name(self) -> str:

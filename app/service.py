@@ -1,8 +1,9 @@
 """`tu3-follow run`: the follow service on the vehicle (camera -> tracker -> smoother -> controller -> link).
 
 `FollowService` owns every thread: the frame source (its grabber), the MAVLink link (reader, ticker),
-the pipeline thread and zenoh telemetry; `start()` brings them up in that order and `stop()` takes
-them down in reverse, each joined. systemd notify protocol (app/notify.py):
+the flight recorder (its writer threads; built before the pipeline, which runs on its instrumented
+parts), the pipeline thread and zenoh telemetry; `start()` brings them up in that order and `stop()`
+takes them down in reverse, each joined. systemd notify protocol (app/notify.py):
 - READY=1 once the camera gave a frame, the tracker is built and the link is up;
 - WATCHDOG=1 only while the pipeline is processing frames (a stalled camera or pipeline is killed
   and restarted by `WatchdogSec=`);

@@ -5,6 +5,7 @@ One `MavLink` owns one pymavlink connection and three threads-worth of work:
   message to the handlers registered with `on(msg_type, handler)` (outside the lock);
 - callers' sends (setpoints, mode changes, STATUSTEXT, ACKs) go through one writer lock, because
   pymavlink's `send()` is not thread-safe (it packs, bumps `seq` and signs unguarded);
+- `on_bytes(fn)` sees every raw packet in both directions (the flight recorder's tlog);
 - a ticker thread for periodic output: the 1 Hz heartbeats (MAV_TYPE_ONBOARD_CONTROLLER from
   component 191 and MAV_TYPE_CAMERA from component 100, so ground stations find the tracker) and
   the CAMERA_TRACKING_IMAGE_STATUS stream at the interval a ground station asked for.
@@ -41,6 +42,10 @@ logger = logging.getLogger(__name__)
 
 MessageHandler = Callable[[Any], None]
 """Receives one decoded pymavlink message (a `MAVLink_message`), on the reader thread; must not block."""
+
+ByteHandler = Callable[[str, bytes], None]
+"""Receives (direction, packet): "in" or "out" and one whole raw MAVLink packet as on the wire (header,
+payload, CRC and signature if any). See `MavLink.on_bytes`."""
 
 #: type_mask for SET_POSITION_TARGET_LOCAL_NED: use vx, vy, vz and yaw rate; ignore position, accel, yaw.
 VELOCITY_YAWRATE_MASK = 0x5C7
@@ -184,6 +189,7 @@ class MavLink:
         self._state_lock = threading.Lock()
         self._state = VehicleState()
         self._handlers: dict[str, tuple[MessageHandler, ...]] = {}
+        self._byte_handlers: tuple[ByteHandler, ...] = ()
         self._handlers_lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -221,6 +227,7 @@ class MavLink:
         conn.mav.robust_parsing = True
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         conn.first_byte = False
+        conn.mav.set_send_callback(self._on_sent)  # runs inside mav.send(), so under the writer lock
         if self._key is not None:
             self._policy = UnsignedPolicy(on_reject=self._on_unsigned)
             conn.setup_signing(self._key, sign_outgoing=True, allow_unsigned_callback=self._policy, link_id=0)
@@ -288,6 +295,25 @@ class MavLink:
                     self._handlers[key] = rest
                 else:
                     self._handlers.pop(key, None)
+
+        return unsubscribe
+
+    def on_bytes(self, handler: ByteHandler) -> Callable[[], None]:
+        """Call `handler(direction, packet)` for every raw MAVLink packet; returns the unsubscribe.
+
+        "in": each message received (not BAD_DATA), on the reader thread, before the `on()` handlers see
+        it (so a command is seen before the ACK it causes). "out": each message sent, under the writer
+        lock right after it was written, in wire order. Packets are exactly the bytes on the wire, so
+        `8-byte big-endian µs timestamp + packet` is a standard tlog (the flight recorder writes one).
+        The handler must be quick, never block and never send (queue the bytes); if it raises, the
+        error is logged and counted in `stats.handler_errors` and the link carries on.
+        """
+        with self._handlers_lock:
+            self._byte_handlers = self._byte_handlers + (handler,)
+
+        def unsubscribe() -> None:
+            with self._handlers_lock:
+                self._byte_handlers = tuple(h for h in self._byte_handlers if h is not handler)
 
         return unsubscribe
 
@@ -474,12 +500,29 @@ class MavLink:
                     break
                 self._dispatch(msg)
 
+    def _on_sent(self, msg: Any) -> None:
+        """pymavlink's send callback (inside `mav.send()`, under the writer lock): the "out" bytes."""
+        self._emit_bytes("out", msg)
+
+    def _emit_bytes(self, direction: str, msg: Any) -> None:
+        handlers = self._byte_handlers  # a tuple: replaced, never mutated
+        if not handlers:
+            return
+        data = bytes(msg.get_msgbuf())
+        for h in handlers:
+            try:
+                h(direction, data)
+            except Exception:  # a faulty recorder must not break sending or reading
+                self._counts["handler_errors"] += 1
+                logger.exception("byte handler %r raised", h)
+
     def _dispatch(self, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             self._counts["bad_data"] += 1
             return
         self._counts["in"] += 1
+        self._emit_bytes("in", msg)
         with self._handlers_lock:
             handlers = self._handlers.get(mtype, ())
         for h in handlers:

@@ -298,6 +298,37 @@ def test_handler_map_subscribe_unsubscribe_and_faulty_handler(link: MavLink, cop
     assert link.stats.messages_in >= 4
 
 
+def test_on_bytes_sees_the_exact_packets_in_both_directions(link: MavLink, copter: Peer) -> None:
+    seen: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def record(direction: str, data: bytes) -> None:
+        with lock:
+            seen.append((direction, data))
+
+    def faulty(direction: str, data: bytes) -> None:
+        raise RuntimeError("recorder bug")
+
+    unsubscribe = link.on_bytes(record)
+    link.on_bytes(faulty)  # raises on every packet: counted, logged, the link carries on
+    link.send_setpoint(VelocityYawRate(vx=1.0, vy=0.0, vz=0.0, yaw_rate=-0.2))
+    on_wire = copter.recv("SET_POSITION_TARGET_LOCAL_NED")
+    sent_in = copter.mav.global_position_int_encode(0, 0, 0, 0, 4242, 0, 0, 0, 0)
+    copter.mav.send(sent_in)
+    assert wait_until(lambda: ("in", bytes(sent_in.get_msgbuf())) in seen)
+    with lock:
+        assert ("out", bytes(on_wire.get_msgbuf())) in seen  # what the copter received, byte for byte
+        parser = mavlink.MAVLink(None)
+        out_types = {parser.decode(bytearray(d)).get_type() for direction, d in seen if direction == "out"}
+    assert "SET_POSITION_TARGET_LOCAL_NED" in out_types
+    assert link.stats.handler_errors >= 2
+    unsubscribe()
+    link.send_stop()  # sent after unsubscribe() returned: not seen
+    stop = copter.recv("SET_POSITION_TARGET_LOCAL_NED")
+    with lock:
+        assert ("out", bytes(stop.get_msgbuf())) not in seen
+
+
 def test_stop_joins_threads_and_refuses_sends(clock: ManualClock) -> None:
     lk = MavLink(LinkConfig(url="udpin:127.0.0.1:0"), clock)
     lk.start()

@@ -203,10 +203,33 @@ def test_events_and_tlog(flight: RecordedFlight) -> None:
     kinds = [e["kind"] for e in events]
     assert "transition" in kinds and kinds[0] == "recorder" and events[-1]["text"].startswith("stopped")
     assert any(e["kind"] == "transition" and e["text"].startswith("IDLE->ENGAGED") for e in events)
-    # The tlog is a standard one: app.logs reads the autopilot's mode from it.
+    # The tlog is a standard one: app.logs reads the autopilot's mode from it (our own heartbeats in it
+    # are not taken for the autopilot's) ...
     timeline = read_log(flight.path / "link.tlog")
     assert [m.mode for m in timeline.modes] == ["GUIDED"]
-    assert timeline.arming[0].armed and timeline.attitude
+    assert timeline.arming[0].armed and timeline.attitude and not timeline.skipped
+    # ... and it holds both directions: every setpoint the peer received went out from (1, 191).
+    packets = tlog_packets(flight.path / "link.tlog")
+    out = [m for m in packets if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(out) == flight.peer_setpoints >= 10
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in out} == {(1, 191)}
+    heartbeats = {(m.get_srcSystem(), m.get_srcComponent()) for m in packets if m.get_type() == "HEARTBEAT"}
+    assert {(1, 1), (1, 191), (1, 100)} <= heartbeats  # the copter's, ours and our camera component's
+    wall = json.loads((flight.path / "meta.json").read_text())["clock_offset"] + 100.0  # the flight's t=100
+    assert all(abs(m._timestamp - wall) < 60 for m in packets)  # stamped in wall-clock time, like MAVProxy
+
+
+def tlog_packets(path: Path) -> list[Any]:
+    """Every message in a tlog, read by pymavlink as MAVProxy would."""
+    conn = mavutil.mavlink_connection(str(path))
+    try:
+        packets = []
+        while (m := conn.recv_match()) is not None:
+            assert m.get_type() != "BAD_DATA", f"{path}: unreadable bytes"
+            packets.append(m)
+        return packets
+    finally:
+        conn.close()
 
 
 def test_config_to_toml_round_trips_every_key(tmp_path: Path) -> None:

@@ -252,6 +252,7 @@ def test_record_dir_records_the_flight(tmp_path: Path) -> None:
     copter counts them on the wire), including the final zero at stop, is in the record."""
     import json
 
+    from pymavlink import mavutil
     from test_safety import DT, H, W
 
     from drivers.vehicle import TrackCommand, TrackCommandKind
@@ -283,6 +284,13 @@ def test_record_dir_records_the_flight(tmp_path: Path) -> None:
         sent = [sp for s in steps for sp in s.get("sent", [])]
         assert len(sent) == len(on_wire) >= 3 and sent[-1]["type"] == "stop"  # 10 Hz of 30 fps, then the zero
         assert len((flights[0].parent / "cycles.jsonl").read_text().splitlines()) == 9
+        # link.tlog holds what we sent too, readable by pymavlink: the same setpoints as on the wire.
+        tlog = mavutil.mavlink_connection(str(flights[0].parent / "link.tlog"))
+        logged = []
+        while (m := tlog.recv_match(type="SET_POSITION_TARGET_LOCAL_NED")) is not None:
+            logged.append(m)
+        tlog.close()
+        assert [m.get_msgbuf() for m in logged] == [m.get_msgbuf() for m in on_wire]
 
 
 def test_command_line_overrides() -> None:
