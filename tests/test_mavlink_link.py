@@ -385,6 +385,18 @@ def test_unopenable_serial_device_is_a_link_error(clock: ManualClock) -> None:
         lk.start()
 
 
+def test_serial_link_without_pyserial_is_a_link_error_naming_it(clock: ManualClock,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """pymavlink imports pyserial only when a serial link opens: without it, a clear LinkError (no traceback)."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "serial", None)  # `import serial` now raises ImportError
+    lk = MavLink(LinkConfig(url="/dev/ttyAMA0:921600"), clock)
+    with pytest.raises(LinkError, match=r"'/dev/ttyAMA0:921600'.*serial links need pyserial"):
+        lk.start()
+    lk.stop()  # nothing was started: still safe
+
+
 def test_euler_to_quaternion_matches_pymavlink() -> None:
     for r, p, y in [(0.0, 0.0, 0.0), (0.3, -0.2, 1.0), (-1.0, 0.5, -2.5)]:
         q = euler_to_quaternion(r, p, y)
