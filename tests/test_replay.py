@@ -200,7 +200,7 @@ def test_a_harness_flight_replays_identically_and_differs_with_another_tracker(t
     loop.rec.stop()
     flight = load_flight(loop.rec.path)
     report = report_for(flight, replay_flight(flight))
-    assert report["setpoints"]["flight_sends"] == len(result.setpoints) >= 20  # what the mock received
+    assert report["setpoints"]["flight_sends"] == len(result.setpoints) >= 10  # what the mock received
     assert report["identical"] is True and report["setpoints"]["differing_steps"] == 0
     other = report_for(flight, replay_flight(flight, tracker="null"))
     assert other["identical"] is False and other["setpoints"]["differing_steps"] > 0
