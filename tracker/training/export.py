@@ -42,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _graphs(model: Bobby2Pi | Bobby2Paper) -> tuple[torch.nn.Module, torch.nn.Module, list[str]]:
+    """Export wrappers, in eval mode: torch.onnx.export restores the wrapper's mode on every child
+    afterwards, and a wrapper left in train mode would switch the model's BatchNorms to training."""
     import torch
     from torch import nn
 
@@ -70,7 +72,7 @@ def _graphs(model: Bobby2Pi | Bobby2Paper) -> tuple[torch.nn.Module, torch.nn.Mo
                 cls = torch.softmax(out.cls_logits, dim=1)[:, 1:2]
                 return torch.sigmoid(out.obj_logit), cls, out.loc
 
-        return Exemplar(), PiTrack(), ["obj", "cls", "loc"]
+        return Exemplar().eval(), PiTrack().eval(), ["obj", "cls", "loc"]
 
     paper = model
 
@@ -83,7 +85,7 @@ def _graphs(model: Bobby2Pi | Bobby2Paper) -> tuple[torch.nn.Module, torch.nn.Mo
             out = self.model.track(x, zbuf, zmask)
             return torch.softmax(out.obj_logits, dim=1)[:, 1], out.box
 
-    return Exemplar(), PaperTrack(), ["obj", "box"]
+    return Exemplar().eval(), PaperTrack().eval(), ["obj", "box"]
 
 
 def spec_for(model: Bobby2Pi | Bobby2Paper, extra: dict[str, object]) -> ModelSpec:
@@ -169,6 +171,7 @@ def export_fp32(model: Bobby2Pi | Bobby2Paper, stem: Path, extra: dict[str, obje
             input_names=["x", "zbuf", "zmask"],
             output_names=outputs,
         )
+    model.eval()
     spec = spec_for(model, extra)
     write_metadata(ex_path, spec)
     write_metadata(tr_path, spec)
