@@ -344,7 +344,7 @@ class Bobby2Tracker:
         bx, by, bw, bh = box_from_crop((prop.cx - prop.w / 2.0, prop.cy - prop.h / 2.0, prop.w, prop.h), center, scale, self.spec.search_size)
         cx = min(max(bx + bw / 2.0, 0.0), float(W))
         cy = min(max(by + bh / 2.0, 0.0), float(H))
-        lr = 1.0 if widened else prop.lr
+        lr = prop.lr  # also on re-lock: a look-alike of another size must not resize the belief at once
         w = self._size[0] * (1.0 - lr) + bw * lr
         h = self._size[1] * (1.0 - lr) + bh * lr
         m = self.params.min_size
