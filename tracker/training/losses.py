@@ -104,9 +104,15 @@ def pi_loss(
 
 
 def paper_loss(
-    box: torch.Tensor, obj_logits: torch.Tensor, boxes: torch.Tensor, present: torch.Tensor, cfg: LossConfig
+    box: torch.Tensor,
+    obj_logits: torch.Tensor,
+    boxes: torch.Tensor,
+    present: torch.Tensor,
+    cfg: LossConfig,
+    crop_size: float = 224.0,
 ) -> LossTerms:
-    reg = F.smooth_l1_loss(box, boxes, reduction="none").mean(dim=1)
+    """SmoothL1 on the box as a fraction of the crop side (pixels would swamp the CE term)."""
+    reg = F.smooth_l1_loss(box / crop_size, boxes / crop_size, reduction="none").mean(dim=1)
     reg = (reg * present).sum() / present.sum().clamp(min=1.0)
     obj = F.cross_entropy(obj_logits, present.long())
     total = reg + cfg.alpha * obj

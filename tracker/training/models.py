@@ -250,7 +250,8 @@ class Bobby2Paper(nn.Module):
         n, beta, c, h, w = zbuf.shape
         z = (zbuf * zmask.reshape(n, beta, 1, 1, 1)).reshape(n, beta * c, h, w)
         out = self.fc(self.mix(torch.cat([xf, z], dim=1)))
-        return PaperOutput(out[:, :4], out[:, 4:])
+        # the FC regresses the box as a fraction of the crop; the graph reports crop pixels
+        return PaperOutput(out[:, :4] * float(self.config.search_size), out[:, 4:])
 
     def track(self, x: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> PaperOutput:
         return self.track_features(self.exemplar(x), zbuf, zmask)

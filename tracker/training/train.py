@@ -363,7 +363,7 @@ def _train(
                 if points is not None:
                     terms = pi_loss(outputs[0], outputs[1], outputs[2], box, present, points, cfg.loss)
                 else:
-                    terms = paper_loss(outputs[0], outputs[1], box, present, cfg.loss)
+                    terms = paper_loss(outputs[0], outputs[1], box, present, cfg.loss, float(cfg.model.search_size))
                 optimizer.zero_grad(set_to_none=True)
                 terms.total.backward()
                 nn.utils.clip_grad_norm_([p for g in groups for p in g["params"]], 5.0)
