@@ -71,9 +71,11 @@ class Bobby2Params:
     """Smallest box side (frame pixels) the tracker reports."""
 
     # --- re-detection (lost target) ---
-    redetect_patience: int = 5
-    """Lost frames searched at the normal size before widening: an objectness dip on a hard frame
-    must not blow the window up (measured: widening at once lost a 4-pixel truck for good)."""
+    redetect_patience: int = 10
+    """Lost frames searched at the normal size before widening (about 1 s at 10 fps): an objectness
+    dip on hard frames must not blow the window up. Measured on the validation videos (which have no
+    absent frames): widening at once lost a 4-pixel truck for good (truck4_1 AO 0.03); after 5 frames
+    still 0.03; after 10 frames 0.51."""
     redetect_min_target_px: float = 12.0
     """Stop widening where the target would shrink below this many pixels in the search crop: the
     network cannot find it smaller, so a wider window only adds look-alikes."""
