@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
-import sys
-import types
 from typing import Any
 
 import numpy as np
@@ -22,21 +18,8 @@ def got10k_metrics() -> Any:
 
 
 def import_got10k_experiment() -> Any:
-    """``got10k.experiments.got10k``, whose dataset modules import ``six`` without declaring it.
-
-    got10k 0.1.3 uses only ``six.string_types``; when six is not installed a stand-in providing just that
-    is placed in sys.modules for the import and removed again, so nothing else ever sees it.
-    """
-    pytest.importorskip("got10k", reason="needs the got10k package (dev extra)")
-    if "six" in sys.modules or importlib.util.find_spec("six") is not None:
-        return importlib.import_module("got10k.experiments.got10k")
-    stand_in = types.ModuleType("six")
-    stand_in.string_types = (str,)  # type: ignore[attr-defined]
-    sys.modules["six"] = stand_in
-    try:
-        return importlib.import_module("got10k.experiments.got10k")
-    finally:
-        del sys.modules["six"]
+    """``got10k.experiments.got10k``; it imports ``six`` undeclared, which is a dev dependency of ours for that."""
+    return pytest.importorskip("got10k.experiments.got10k", reason="needs the got10k package (dev extra)")
 
 
 def random_boxes(rng: np.random.Generator, n: int) -> np.ndarray:
