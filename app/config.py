@@ -158,8 +158,8 @@ class TelemetryConfig:
     enabled: bool = True
     status_hz: float = field(default=1.0, metadata=_rng(0, 50, lo_open=True))
     track_every: int = field(default=1, metadata=_rng(1, 1000))  # publish every Nth cycle
-    preview_hz: float = field(default=2.0, metadata=_rng(0, 30))  # 0 = no preview
-    preview_width: int = field(default=320, metadata=_rng(32, 1920))
+    preview_hz: float = field(default=12.0, metadata=_rng(0, 30))  # 0 = no preview; issue 9: 10-15 fps
+    preview_width: int = field(default=640, metadata=_rng(32, 1920))  # 640x360 from a 16:9 camera
     preview_quality: int = field(default=60, metadata=_rng(1, 100))
     command_token: str = ""  # when set, every zenoh command must carry {"token": <this>}
 
@@ -261,8 +261,8 @@ HELP: dict[str, str] = {
     "telemetry.enabled": "zenoh telemetry and commands on/off",
     "telemetry.status_hz": "status messages per second (plus one on every state change)",
     "telemetry.track_every": "publish the track message every Nth cycle",
-    "telemetry.preview_hz": "preview JPEGs per second while someone watches; 0 = none",
-    "telemetry.preview_width": "preview width, pixels",
+    "telemetry.preview_hz": "preview JPEGs per second, encoded only while someone subscribes; 0 = none",
+    "telemetry.preview_width": "preview width, pixels (never upscaled)",
     "telemetry.preview_quality": "preview JPEG quality 1-100",
     "telemetry.command_token": "when set, zenoh commands must carry {\"token\": ...} with this value",
 }

@@ -6,7 +6,8 @@ Key expressions (all under `tu3/<vehicle_id>/`):
 - `status`  JSON at `telemetry.status_hz` and at once on every state change: state, reason, mode,
             armed, heartbeat age, fps, frames.
 - `preview` small JPEG bytes at `telemetry.preview_hz`, encoded only while a subscriber matches
-            (zenoh matching status), so an unwatched vehicle spends no CPU on it.
+            (zenoh matching status), so an unwatched vehicle spends no CPU on it. Each carries the
+            zenoh attachment JSON {"seq": <frame seq>}, the seq of the `track` message of that frame.
 - `cmd`     queryable: JSON commands (app/commands.py), each answered with
             {"accepted", "reason", "state"}.
 - `gcs`     ground stations put anything here periodically (`gcs watch` does, 1 Hz): it counts as
@@ -252,6 +253,7 @@ class Telemetry:
         ok, jpg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, self._tcfg.preview_quality])
         if not ok:
             return False
-        pub.put(jpg.tobytes())
+        # The frame's seq rides along so a ground station pairs the picture with that frame's track message.
+        pub.put(jpg.tobytes(), attachment=json.dumps({"seq": frame.seq}))
         self.previews += 1
         return True

@@ -32,13 +32,25 @@ class ZRig:
     def subscribe(self, name: str) -> queue.Queue[bytes]:
         """Subscribe and wait until the vehicle's publisher sees the subscription."""
         q: queue.Queue[bytes] = queue.Queue()
-        sub = self.gcs.declare_subscriber(self.k[name], lambda s: q.put(s.payload.to_bytes()))
+        self._await_subscription(name, self.gcs.declare_subscriber(self.k[name], lambda s: q.put(s.payload.to_bytes())))
+        return q
+
+    def subscribe_samples(self, name: str) -> queue.Queue[tuple[bytes, bytes | None]]:
+        """As `subscribe`, keeping each sample's zenoh attachment (None when it has none)."""
+        q: queue.Queue[tuple[bytes, bytes | None]] = queue.Queue()
+
+        def put(s: Any) -> None:
+            q.put((s.payload.to_bytes(), None if s.attachment is None else s.attachment.to_bytes()))
+
+        self._await_subscription(name, self.gcs.declare_subscriber(self.k[name], put))
+        return q
+
+    def _await_subscription(self, name: str, sub: Any) -> None:
         self._subs.append(sub)
         deadline = time.monotonic() + WAIT
         while not self.tel.has_subscribers(name):
             assert time.monotonic() < deadline, f"{name}: the subscription never reached the vehicle"
             time.sleep(0.01)
-        return q
 
     def query(self, payload: bytes) -> dict[str, Any]:
         for reply in self.gcs.get(self.k["cmd"], payload=payload, timeout=WAIT):
@@ -128,14 +140,24 @@ def test_token_is_required_when_configured() -> None:
         assert r["accepted"]
 
 
-def test_preview_only_while_someone_watches(z: ZRig) -> None:
-    z.rig.pipeline.step()
-    assert not z.tel.publish_preview()  # nobody subscribed: nothing encoded
-    previews = z.subscribe("preview")
-    assert z.tel.publish_preview()
-    jpg = previews.get(timeout=WAIT)
-    img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
-    assert img is not None and img.shape[1] == AppConfig().telemetry.preview_width
+def test_preview_only_while_someone_watches() -> None:
+    for z in make_zrig(**{"telemetry.status_hz": 0.01, "telemetry.preview_hz": 0.0,
+                          "telemetry.preview_width": 240}):  # frames are 480 wide: a real downscale
+        z.rig.pipeline.step()
+        assert not z.tel.publish_preview()  # nobody subscribed: nothing encoded
+        previews = z.subscribe_samples("preview")
+        assert z.tel.publish_preview()
+        jpg, attachment = previews.get(timeout=WAIT)
+        img = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+        assert img is not None and img.shape[1] == 240
+        frame = z.rig.pipeline.latest_frame
+        assert frame is not None and attachment is not None
+        assert json.loads(attachment) == {"seq": frame.seq}  # pairs the picture with that frame's track message
+
+
+def test_preview_defaults_follow_issue_9() -> None:
+    tcfg = AppConfig().telemetry
+    assert 10.0 <= tcfg.preview_hz <= 15.0 and tcfg.preview_width == 640
 
 
 def test_ground_station_heartbeat_keeps_a_hold_policy_following() -> None:
