@@ -28,7 +28,7 @@ from app.config import ZenohConfig
 from app.gcs_ui.errors import CommandRejected, GcsUiError
 from app.gcs_ui.gate import PageCommand, Unlocks, check_follow, parse_page_command, vehicle_request
 from app.gcs_ui.server import GcsUi, UiConfig
-from app.gcs_ui.vehicle import TrackInfo, VehicleSnapshot, key_for
+from app.gcs_ui.vehicle import TrackInfo, VehicleSnapshot, VehicleWatch, key_for
 from app.telemetry import open_session, zenoh_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -488,6 +488,38 @@ def test_a_slow_page_gets_the_newest_frame_not_a_backlog(vehicle: ScriptedVehicl
     status, headers, _ = http(ui, f"/api/preview?after={seq0}&viewer=slow")
     assert status == 200
     assert int(headers["X-Seq"]) >= newest  # straight to the newest frame, not seq0 + 1: no backlog
+
+
+def test_a_preview_is_paired_with_the_track_of_its_attached_seq() -> None:
+    """The vehicle's {"seq": n} attachment picks frame n's box; without one, the newest track is used."""
+    port = free_port()
+    vehicle_session = open_session(zenoh_config(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",))), "test vehicle")
+    gcs_session = open_session(zenoh_config(ZenohConfig(listen=(), connect=(f"tcp/127.0.0.1:{port}",))), "test gcs")
+    watch = VehicleWatch(gcs_session, "tu3-pair")
+    watch.start()
+    try:
+        track_pub = vehicle_session.declare_publisher(key_for("tu3-pair", "track"))
+        preview_pub = vehicle_session.declare_publisher(key_for("tu3-pair", "preview"))
+        wait_until(lambda: _matching(track_pub), "the watch subscribed to track")
+        for seq, x in ((5, 10.0), (6, 200.0)):
+            track_pub.put(json.dumps({"seq": seq, "box": [x, 20.0, 30.0, 40.0], "state": "ENGAGED",
+                                      "frame_size": [FRAME_W, FRAME_H]}))
+        wait_until(lambda: (t := watch.snapshot().track) is not None and t.seq == 6, "both tracks heard")
+        watch.touch_viewer("a")
+        wait_until(lambda: _matching(preview_pub), "the watch subscribed to preview")
+        ok, jpg = cv2.imencode(".jpg", np.zeros((FRAME_H, FRAME_W, 3), np.uint8))
+        assert ok
+        preview_pub.put(jpg.tobytes(), attachment=json.dumps({"seq": 5}))
+        frame = watch.wait_preview(0, 10.0)
+        assert frame is not None and frame.track is not None
+        assert frame.track.seq == 5 and frame.track.box == (10.0, 20.0, 30.0, 40.0)  # its own frame, not the newest
+        preview_pub.put(jpg.tobytes())  # an older vehicle that attaches nothing
+        frame = watch.wait_preview(frame.seq, 10.0)
+        assert frame is not None and frame.track is not None and frame.track.seq == 6
+    finally:
+        watch.stop()
+        gcs_session.close()
+        vehicle_session.close()
 
 
 def test_a_vanished_vehicle_is_shown_and_gets_no_follow(vehicle: ScriptedVehicle, ui: GcsUi) -> None:
