@@ -433,5 +433,58 @@ def test_redetection_waits_patience_and_keeps_the_target_visible(toy_dir):
     assert sides[4] == pytest.approx(normal * 1.5, rel=1e-9)
     # ...capped where the ~40-px target would be 10 px in the 64-px crop: side 40 * 64 / 10 = 256.
     assert max(sides) == pytest.approx(256.0, rel=0.01)
-    r = t.update(scene(c))  # back where it was: found again inside the capped window
+    for _ in range(10):  # back where it was: found again within one scan of the frame
+        r = t.update(scene(c))
+        if r.present:
+            break
     assert r.present and iou(r.box, box_of(c)) > 0.6
+
+
+def test_redetection_scans_the_frame_when_the_target_is_small(toy_dir):
+    t = make(toy_dir, redetect_patience=0, redetect_min_target_px=10.0)
+    c = (320.0, 240.0)
+    t.init(scene(c), box_of(c))
+    t.update(scene(c))
+    for _ in range(4):  # lost: the window grows to its cap (40 * 64 / 10 = 256 px) around (320, 240)
+        t.update(scene(None))
+    centres = set()
+    far = (600.0, 440.0)  # outside that window; the scan must reach it
+    for _ in range(12):
+        r = t.update(scene(far))
+        centres.add((round(t.search_center[0]), round(t.search_center[1])))
+        assert t.search_side == pytest.approx(256.0, rel=0.01)
+        if r.present:
+            break
+    assert r.present, "the scan never reached the target"
+    assert len(centres) > 1
+    for _ in range(6):
+        r = t.update(scene(far))
+    assert r.present and iou(r.box, box_of(far)) > 0.85
+
+
+@pytest.mark.shared
+def test_shipped_model_reports_a_cut_away_and_finds_the_target_again():
+    """Real footage: car16_2, then 30 frames of another clip (target gone), then car16_2 again."""
+    import cv2
+
+    try:
+        tracker = build_bobby2("bobby2", threads=1)
+    except TrackerUnavailable as exc:
+        pytest.skip(f"shipped model not there yet: {exc}")
+    from tracker.datasets import open_dataset
+
+    car, other = open_dataset(shared_path("data", "sot"), ["car16_2", "building5"])
+    first = car.read_frame(0)
+    size = (first.shape[1], first.shape[0])
+    tracker.init(first, tuple(car.boxes[0]))
+    for i in range(1, 40):
+        assert tracker.update(car.read_frame(i)).present
+    absent = [not tracker.update(cv2.resize(other.read_frame(j), size)).present for j in range(30)]
+    assert sum(absent) >= 25, absent  # the tracker says the target is gone
+    found = None
+    for k, i in enumerate(range(70, 130)):
+        r = tracker.update(car.read_frame(i))
+        if r.present and iou(r.box, car.boxes[i]) > 0.5:
+            found = k
+            break
+    assert found is not None and found < 30, "not re-detected within 30 frames of its return"

@@ -76,9 +76,11 @@ class Bobby2Params:
     dip on hard frames must not blow the window up. Measured on the validation videos (which have no
     absent frames): widening at once lost a 4-pixel truck for good (truck4_1 AO 0.03); after 5 frames
     still 0.03; after 10 frames 0.51."""
-    redetect_min_target_px: float = 12.0
-    """Stop widening where the target would shrink below this many pixels in the search crop: the
-    network cannot find it smaller, so a wider window only adds look-alikes."""
+    redetect_min_target_px: float = 24.0
+    """Stop widening where the target would shrink below this many pixels in the search crop (the
+    network cannot find it smaller) and scan the frame with that window instead, one position per
+    frame; 0 = no limit (the window grows to the whole frame). Measured on car16_2 with a 30-frame cut
+    to another scene: re-found 57 frames after its return at 12 px, 10 at 40 px, 1 at 24 px."""
     redetect_growth: float = 1.5
     """Search side grows by this factor per lost frame (DaSiamRPN-LT style)..."""
     redetect_max_steps: int = 12

@@ -171,6 +171,7 @@ class Bobby2Tracker:
         self._last_tracked_frame = 0
         self._last_tracked_center = center
         self._lost = 0
+        self._scan = 0
         self._drops_in_row = 0
         self._refreshed = False
         self._last_track_seconds = 0.0
@@ -268,17 +269,38 @@ class Bobby2Tracker:
         steps = min(self._lost - p.redetect_patience, p.redetect_max_steps)
         if self._lost > 0 and steps > 0:
             normal = side
-            side *= p.redetect_growth**steps
-            side = min(side, float(max(W, H)))  # the square that sees the whole frame
-            if p.redetect_min_target_px > 0:  # ...unless the target would vanish in it
-                side = min(side, max(w, h) * spec.search_size / p.redetect_min_target_px)
-            side = max(side, normal)
-            # Keep a widened window inside the frame (no search area wasted on padding); at full
-            # size it is centred on the frame and sees all of it.
-            cx = W / 2.0 if side >= W else min(max(center[0], side / 2.0), W - side / 2.0)
-            cy = H / 2.0 if side >= H else min(max(center[1], side / 2.0), H - side / 2.0)
-            center = (cx, cy)
+            cover = float(max(W, H))  # the square that sees the whole frame
+            wide = min(side * p.redetect_growth**steps, cover)
+            cap = max(w, h) * spec.search_size / p.redetect_min_target_px if p.redetect_min_target_px > 0 else math.inf
+            side = max(min(wide, cap), normal)
+            center = self._inside(center, side, W, H)
+            if cap < wide and side < cover:
+                # The target would vanish in a window that sees the whole frame: scan the frame with
+                # the largest window that still shows it, one position per frame, the last known first.
+                grid = [center, *self._scan_grid(side, W, H)]
+                self._scan += 1
+                center = grid[self._scan % len(grid)]
         return center, side
+
+    @staticmethod
+    def _inside(center: tuple[float, float], side: float, W: int, H: int) -> tuple[float, float]:
+        """Shift a widened window inside the frame (no search area wasted on padding); a window
+        at least as large as the frame is centred on it and sees all of it."""
+        cx = W / 2.0 if side >= W else min(max(center[0], side / 2.0), W - side / 2.0)
+        cy = H / 2.0 if side >= H else min(max(center[1], side / 2.0), H - side / 2.0)
+        return (cx, cy)
+
+    @staticmethod
+    def _scan_grid(side: float, W: int, H: int) -> list[tuple[float, float]]:
+        """Window centres covering the frame with windows of `side`, overlapping by a quarter."""
+
+        def axis(length: int) -> list[float]:
+            if side >= length:
+                return [length / 2.0]
+            n = math.ceil((length - side) / (0.75 * side)) + 1
+            return [side / 2.0 + k * (length - side) / (n - 1) for k in range(n)]
+
+        return [(x, y) for y in axis(H) for x in axis(W)]
 
     def _track_frame(self, frame: np.ndarray) -> TrackResult:
         p, spec = self.params, self.spec
@@ -360,3 +382,4 @@ class Bobby2Tracker:
         self._last_tracked_center = (cx, cy)
         self._last_tracked_frame = self._frame
         self._lost = 0
+        self._scan = 0
