@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import pytest
+from loopback import wait_until
 
 from drivers.camera import CameraConfig, V4L2Camera, describe_device, probe_camera
 from drivers.clock import ManualClock, MonotonicClock
@@ -78,13 +79,7 @@ class GatedCapture:
         self.cap.release()
 
 
-def wait_until(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.002)
-    return pred()
+WAIT = 5.0  # real seconds for the grabber thread to catch up: an upper bound, not a measured time
 
 
 def config(**kw: Any) -> CameraConfig:
@@ -116,7 +111,7 @@ def test_newest_frame_only_and_drops_counted(gated: tuple[V4L2Camera, list[Gated
     assert cam.stats.frames == 1  # open() waited for a first frame
     for _ in range(5):
         caps[0].tickets.release()
-    assert wait_until(lambda: cam.stats.frames == 6)
+    assert wait_until(lambda: cam.stats.frames == 6, timeout=WAIT)
     f = cam.read()
     assert f is not None and f.seq == 6 and decode_index(f.image) == 5  # the newest, not the oldest
     assert cam.stats.dropped == 5  # frames 1..5 were replaced before anyone read them
@@ -153,10 +148,10 @@ def test_reconnects_after_read_failure_and_keeps_counting(video: Path, caplog: p
         for _ in range(3):
             opened[0].tickets.release()  # reads 2 and 3 succeed, read 4 fails
         # the reopened device delivers its first frame without a ticket, then waits
-        assert wait_until(lambda: cam.stats.reconnects == 1 and cam.stats.frames == 4)
+        assert wait_until(lambda: cam.stats.reconnects == 1 and cam.stats.frames == 4, timeout=WAIT)
         assert len(opened) == 2 and cam.last_error is None
         opened[1].tickets.release()
-        assert wait_until(lambda: cam.stats.frames == 5)
+        assert wait_until(lambda: cam.stats.frames == 5, timeout=WAIT)
         seqs = []
         while (f := cam.read(timeout=0.01)) is not None:
             seqs.append(f.seq)
@@ -183,7 +178,7 @@ def test_reconnect_backs_off_while_the_device_is_gone(video: Path, caplog: pytes
     cam.open()
     try:
         caps[0].tickets.release()  # read 2 fails -> reconnect loop
-        assert wait_until(lambda: cam.stats.reconnects == 1)
+        assert wait_until(lambda: cam.stats.reconnects == 1, timeout=WAIT)
         failed = [r.getMessage() for r in caplog.records if "reconnect attempt" in r.getMessage()]
         assert len(failed) == 2 and "attempt 1 failed" in failed[0] and "attempt 2 failed" in failed[1]
         assert "next in 0.01 s" in failed[0] and "next in 0.02 s" in failed[1]  # doubling from reconnect_min_s
@@ -270,7 +265,7 @@ def test_device_that_opens_but_never_streams_backs_off_instead_of_spinning(
     cam = V4L2Camera(config(), ManualClock(), factory)
     cam.open()
     try:
-        assert wait_until(lambda: cam.stats.reconnects >= 4)
+        assert wait_until(lambda: cam.stats.reconnects >= 4, timeout=WAIT)
         waits = [r.getMessage() for r in caplog.records if "right after reconnecting" in r.getMessage()]
         assert [w.rsplit("next try in ", 1)[1] for w in waits[:3]] == ["0.01 s", "0.02 s", "0.04 s"]
         assert cam.stats.frames == 1 and cam.last_error is not None

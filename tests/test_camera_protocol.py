@@ -8,14 +8,13 @@ TRACK_POINT / STOP_TRACKING -> the handler and COMMAND_ACK, and bad input -> a f
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from pymavlink import mavutil
+from loopback import mavlink_peer, recorder, recv_match
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from drivers.camera_protocol import (
@@ -30,15 +29,6 @@ from drivers.vehicle import TrackCommand, TrackCommandKind
 
 RECT, POINT, STOP = 2005, 2004, 2010
 ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
-
-def recorder(calls: list[TrackCommand], answer: tuple[bool, str] = (True, "")) -> Callable[[TrackCommand], tuple[bool, str]]:
-    """A track handler that records each command and answers `answer`."""
-
-    def handler(cmd: TrackCommand) -> tuple[bool, str]:
-        calls.append(cmd)
-        return answer
-
-    return handler
 
 
 
@@ -129,12 +119,7 @@ class Gcs:
     """QGroundControl-like pymavlink endpoint at (255, 190), MAVLink 2."""
 
     def __init__(self, port: int) -> None:
-        self.conn: Any = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
-                                                    source_component=190)
-        self.conn.mav = mavlink.MAVLink(self.conn, srcSystem=255, srcComponent=190)
-        self.conn.mav.robust_parsing = True
-        self.conn.WIRE_PROTOCOL_VERSION = "2.0"
-        self.conn.first_byte = False
+        self.conn: Any = mavlink_peer(port, 255, 190)
         self.mav: Any = self.conn.mav
         self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
@@ -143,12 +128,10 @@ class Gcs:
         self.mav.command_long_send(1, target_component, command, 0, *p)
 
     def recv(self, mtype: str, cond: Callable[[Any], bool] = lambda m: True, timeout: float = 3.0) -> Any:
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            m = self.conn.recv_match(type=mtype, blocking=True, timeout=left)
-            if m is not None and cond(m):
-                return m
-        raise AssertionError(f"no {mtype} matching the condition within {timeout} s")
+        m = recv_match(self.conn, mtype, cond, timeout)
+        if m is None:
+            raise AssertionError(f"no {mtype} matching the condition within {timeout} s")
+        return m
 
     def ack(self, command: int) -> Any:
         return self.recv("COMMAND_ACK", lambda m: m.command == command)

@@ -343,6 +343,7 @@ def test_service_notify_ready_watchdog_stops_on_stall_stopping_on_sigterm(tmp_pa
 
     import cv2
     import numpy as np
+    from loopback import free_port
     from pymavlink import mavutil
 
     video = tmp_path / "short.avi"
@@ -352,9 +353,7 @@ def test_service_notify_ready_watchdog_stops_on_stall_stopping_on_sigterm(tmp_pa
         cv2.rectangle(img, (100 + i, 90), (150 + i, 150), (30, 200, 230), -1)
         writer.write(img)
     writer.release()
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
+    port = free_port(socket.SOCK_DGRAM)
     copter = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     stop = threading.Event()
 

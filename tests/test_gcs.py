@@ -5,23 +5,17 @@ follow engages and the setpoints that reach the copter turn toward the target.""
 from __future__ import annotations
 
 import json
-import socket
 import time
 from collections.abc import Iterator
 
 import pytest
+from loopback import free_port
 from test_safety import DT, H, Rig, W, assert_stopped, make_rig
 
 from app.cli import main
 from app.config import AppConfig
 from app.records import SafetyState
 from app.telemetry import Telemetry
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import socket
 import threading
 import time
 import urllib.request
@@ -23,6 +22,7 @@ import cv2
 import numpy as np
 import pytest
 import zenoh
+from loopback import free_port
 
 from app.config import ZenohConfig
 from app.gcs_ui.errors import CommandRejected, GcsUiError
@@ -47,12 +47,6 @@ CHROMIUM_FLAGS = [
     "--disable-sync",
     "--no-first-run",
 ]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait_until(pred: Callable[[], Any], what: str, timeout: float = 20.0) -> Any:

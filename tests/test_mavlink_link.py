@@ -7,7 +7,6 @@ so these tests run in parallel with anything else.
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -17,6 +16,7 @@ from typing import Any
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from loopback import free_port, mavlink_peer, recv_match, wait_until
 from pymavlink import mavutil, quaternion
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -40,23 +40,14 @@ class Peer:
     """A pymavlink endpoint speaking MAVLink 2 to the link from (sysid, compid)."""
 
     def __init__(self, port: int, sysid: int, compid: int, key: bytes | None = None) -> None:
-        self.conn: Any = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
-                                                    source_component=compid)
-        self.conn.mav = mavlink.MAVLink(self.conn, srcSystem=sysid, srcComponent=compid)
-        self.conn.mav.robust_parsing = True
-        self.conn.WIRE_PROTOCOL_VERSION = "2.0"
-        self.conn.first_byte = False
-        if key is not None:
-            self.conn.setup_signing(key, sign_outgoing=True, link_id=7)
+        self.conn: Any = mavlink_peer(port, sysid, compid, key)
         self.mav: Any = self.conn.mav
 
     def recv(self, mtype: str, cond: Callable[[Any], bool] = lambda m: True, timeout: float = 3.0) -> Any:
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            m = self.conn.recv_match(type=mtype, blocking=True, timeout=left)
-            if m is not None and cond(m):
-                return m
-        raise AssertionError(f"no {mtype} matching the condition within {timeout} s")
+        m = recv_match(self.conn, mtype, cond, timeout)
+        if m is None:
+            raise AssertionError(f"no {mtype} matching the condition within {timeout} s")
+        return m
 
     def drain(self) -> None:
         while self.conn.recv_match(blocking=False) is not None:
@@ -70,15 +61,6 @@ def copter_heartbeat(peer: Peer, custom_mode: int = LOITER, armed: bool = False)
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     peer.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, custom_mode,
                             mavlink.MAV_STATE_ACTIVE)
-
-
-def wait_until(pred: Callable[[], bool], timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
 
 
 @pytest.fixture
@@ -401,12 +383,6 @@ def test_euler_to_quaternion_matches_pymavlink() -> None:
     for r, p, y in [(0.0, 0.0, 0.0), (0.3, -0.2, 1.0), (-1.0, 0.5, -2.5)]:
         q = euler_to_quaternion(r, p, y)
         assert q == pytest.approx(tuple(quaternion.Quaternion([r, p, y]).q), abs=1e-12)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_tcp_client_link_reads_and_writes() -> None:

@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
+from loopback import wait_until
 
 from drivers.clock import MonotonicClock
 from sim_harness.mock_vehicle import MockVehicle, MockVehicleConfig
@@ -27,12 +28,8 @@ except (ImportError, OSError) as exc:  # no wheel for this platform, or libcmavs
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
+    """`loopback.wait_until` with room for MAVSDK's slower telemetry updates."""
+    return wait_until(predicate, timeout, poll=0.05)
 
 
 @pytest.fixture

@@ -17,7 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from test_gcs import free_port
+from loopback import free_port
 from test_safety import Copter, Rig, make_rig
 
 from app.cli import main
@@ -27,12 +27,6 @@ from app.service import FollowService
 
 ROOT = Path(__file__).resolve().parents[1]
 WAIT = 60.0  # real seconds, an upper bound: the subprocess imports OpenCV, onnxruntime and zenoh first
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class NotifySocket:
@@ -77,7 +71,7 @@ def make_video(path: Path, frames: int = 40) -> Path:
 
 @pytest.fixture
 def copter_port() -> Iterator[tuple[Copter, int]]:
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
     copter = Copter(port)
     stop = threading.Event()
 
@@ -238,7 +232,7 @@ def test_start_up_failures_name_the_part(tmp_path: Path, capsys: pytest.CaptureF
 
 def test_doctor_reports_each_part(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     video = make_video(tmp_path / "v.avi", 5)
-    port = free_udp_port()
+    port = free_port(socket.SOCK_DGRAM)
     rc = main(["doctor", "--camera", str(video), "--tracker", "null", "--link", f"udpin:127.0.0.1:{port}",
                "--timeout", "0.3", "--skip", "zenoh"])
     out = capsys.readouterr().out

@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import base64
 import os
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
+from loopback import mavlink_peer, recorder, recv_match, wait_until
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from drivers.clock import ManualClock
@@ -22,15 +20,6 @@ from drivers.vehicle import TrackCommand
 KEY = bytes(range(1, 33))
 OTHER_KEY = bytes(range(101, 133))
 RECT = mavlink.MAV_CMD_CAMERA_TRACK_RECTANGLE
-
-def recorder(calls: list[TrackCommand], answer: tuple[bool, str] = (True, "")) -> Callable[[TrackCommand], tuple[bool, str]]:
-    """A track handler that records each command and answers `answer`."""
-
-    def handler(cmd: TrackCommand) -> tuple[bool, str]:
-        calls.append(cmd)
-        return answer
-
-    return handler
 
 
 
@@ -81,32 +70,7 @@ def test_policy_allows_only_radio_status() -> None:
 
 # ---- on the wire -------------------------------------------------------------------------------
 def make_peer(port: int, key: bytes | None, sysid: int = 255, compid: int = 190) -> Any:
-    conn: Any = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid)
-    conn.mav = mavlink.MAVLink(conn, srcSystem=sysid, srcComponent=compid)
-    conn.mav.robust_parsing = True
-    conn.WIRE_PROTOCOL_VERSION = "2.0"
-    conn.first_byte = False
-    if key is not None:
-        conn.setup_signing(key, sign_outgoing=True, link_id=3)
-    return conn
-
-
-def recv(conn: Any, mtype: str, cond: Callable[[Any], bool] = lambda m: True, timeout: float = 3.0) -> Any:
-    deadline = time.monotonic() + timeout
-    while (left := deadline - time.monotonic()) > 0:
-        m = conn.recv_match(type=mtype, blocking=True, timeout=left)
-        if m is not None and cond(m):
-            return m
-    return None
-
-
-def wait_until(pred: Callable[[], bool], timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
+    return mavlink_peer(port, sysid, compid, key, link_id=3)
 
 
 @pytest.fixture
@@ -127,7 +91,7 @@ def test_signing_on_outgoing_signed_unsigned_rejected_and_counted(key_file: Path
         wrong = make_peer(port, OTHER_KEY, compid=187)
         try:
             signed.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            hb = recv(signed, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+            hb = recv_match(signed, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
             assert hb is not None and hb.get_signed()  # our output is signed, and verified by the peer's key
 
             unsigned.mav.command_long_send(1, 100, RECT, 0, 0.1, 0.1, 0.5, 0.5, 0, 0, 0)
@@ -135,11 +99,11 @@ def test_signing_on_outgoing_signed_unsigned_rejected_and_counted(key_file: Path
             wrong.mav.command_long_send(1, 100, RECT, 0, 0.1, 0.1, 0.5, 0.5, 0, 0, 0)
             assert wait_until(lambda: link.stats.bad_signatures == 1)
             assert link.stats.signing_rejected == 2
-            assert recv(unsigned, "COMMAND_ACK", timeout=0.3) is None  # no answer to the unsigned command
+            assert recv_match(unsigned, "COMMAND_ACK", timeout=0.3) is None  # no answer to the unsigned command
             assert got == []
 
             signed.mav.command_long_send(1, 100, RECT, 0, 0.1, 0.1, 0.5, 0.5, 0, 0, 0)
-            ack = recv(signed, "COMMAND_ACK", lambda m: m.command == RECT)
+            ack = recv_match(signed, "COMMAND_ACK", lambda m: m.command == RECT)
             assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED and ack.get_signed()
             assert len(got) == 1
             assert link.stats.unsigned_rejected == 1
@@ -155,7 +119,7 @@ def test_signing_off_by_default_accepts_unsigned_and_sends_unsigned() -> None:
         peer = make_peer(link.local_address[1], None)  # type: ignore[index]
         try:
             peer.mav.command_long_send(1, 100, RECT, 0, 0.1, 0.1, 0.5, 0.5, 0, 0, 0)
-            ack = recv(peer, "COMMAND_ACK", lambda m: m.command == RECT)
+            ack = recv_match(peer, "COMMAND_ACK", lambda m: m.command == RECT)
             assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED and not ack.get_signed()
             assert len(got) == 1 and link.stats.signing_rejected == 0
         finally:

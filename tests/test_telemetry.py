@@ -12,7 +12,7 @@ from typing import Any
 import cv2
 import numpy as np
 import pytest
-from test_gcs import free_port
+from loopback import free_port
 from test_safety import DT, Rig, make_rig
 
 from app.config import AppConfig, ZenohConfig
