@@ -606,9 +606,16 @@ class MavLink:
                 w.event.set()
 
     def _on_command_long(self, msg: Any) -> None:
+        self._on_command(msg, (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7))
+
+    def _on_command_int(self, msg: Any) -> None:
+        """The same commands sent as COMMAND_INT (allowed by the spec): params 1-4 carry the values."""
+        self._on_command(msg, (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z))
+
+    def _on_command(self, msg: Any, params: tuple[float, ...]) -> None:
+        """A COMMAND_LONG/INT for us: the camera component's are handled and answered, the rest refused."""
         if msg.target_system != self.config.system_id:
             return
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         if msg.target_component == self.config.camera_component_id:
             outcome = self.camera.handle_command(int(msg.command), params)
             self._ack(msg, outcome.result, self.config.camera_component_id)
@@ -616,19 +623,6 @@ class MavLink:
                 self._send_msg(reply, self.config.camera_component_id)
         elif msg.target_component == self.config.component_id:
             logger.warning("command %d to the onboard computer: unsupported", msg.command)
-            self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED, self.config.component_id)
-
-    def _on_command_int(self, msg: Any) -> None:
-        """The same commands sent as COMMAND_INT (allowed by the spec): params 1-4 carry the values."""
-        if msg.target_system != self.config.system_id:
-            return
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-        if msg.target_component == self.config.camera_component_id:
-            outcome = self.camera.handle_command(int(msg.command), params)
-            self._ack(msg, outcome.result, self.config.camera_component_id)
-            for reply in outcome.replies:
-                self._send_msg(reply, self.config.camera_component_id)
-        elif msg.target_component == self.config.component_id:
             self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED, self.config.component_id)
 
     def _ack(self, msg: Any, result: int, component: int) -> None:
