@@ -2,9 +2,12 @@
 
 Per-channel int8 weights, uint8 activations, QDQ format (onnxruntime.quantization.quantize_static),
 only Conv/MatMul/Gemm quantised: the softmaxes, sigmoids and the exp of the box branch stay float.
-Activation ranges: 99.99th percentile. Measured on 12 held-out crops of the pi model (December 2026):
-exemplar-feature correlation with fp32 0.88 (MinMax) vs 0.92 (percentile), cls-map correlation 0.91
-vs 0.99; the NanoTrack backbone (hard-swish, SE, depthwise convs) is quantisation-sensitive.
+Activation ranges: 99.99th percentile. The NanoTrack backbone (hard-swish, SE, depthwise convs) is
+quantisation-sensitive on the search branch, so the track graph quantises only what follows the
+backbone (correlation, fusion, towers, objectness); the exemplar graph (run once per refresh) is
+quantised whole. Measured with `tu3-follow eval`'s evaluate() on the 7 validation videos (interim pi
+model, fp32 AO 0.671): everything int8 0.617; fp32 exemplar + int8 track 0.615; depthwise convs kept
+float 0.633; backbone-only int8 0.618; head-only int8 (this choice) 0.654.
 Never dynamic quantisation: it turns convolutions into ConvInteger, 4-5x slower than fp32 here.
 Calibration crops come from training clips only (split.VALIDATION_VIDEOS are excluded), cut with
 tracker.crop exactly as the runtime cuts them.
@@ -29,6 +32,8 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 QUANTIZED_OPS = ["Conv", "MatMul", "Gemm"]
+# ONNX node-name prefixes kept float in the track graph: the search-branch backbone.
+TRACK_FLOAT_PREFIXES = ("/backbone/", "/normalize/")
 
 
 def int8_stem(stem: Path) -> Path:
@@ -92,13 +97,18 @@ class _Feeds:
         return next(self._it, None)
 
 
-def quantize_graph(fp32: Path, out: Path, feeds: list[dict[str, np.ndarray]]) -> None:
+def quantize_graph(
+    fp32: Path, out: Path, feeds: list[dict[str, np.ndarray]], keep_float_prefixes: tuple[str, ...] = ()
+) -> None:
+    """Static QDQ int8 of one graph; nodes whose name starts with a prefix in `keep_float_prefixes` stay float."""
+    import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
         quant_pre_process(str(fp32), str(pre), skip_symbolic_shape=True)
+        keep = [n.name for n in onnx.load(str(pre)).graph.node if n.name.startswith(keep_float_prefixes)]
         quantize_static(
             str(pre),
             str(out),
@@ -110,6 +120,7 @@ def quantize_graph(fp32: Path, out: Path, feeds: list[dict[str, np.ndarray]]) ->
             op_types_to_quantize=QUANTIZED_OPS,
             calibrate_method=CalibrationMethod.Percentile,
             extra_options={"CalibPercentile": 99.99},
+            nodes_to_exclude=keep,
         )
 
 
@@ -123,8 +134,16 @@ def quantize_model(
     ex_q, tr_q = model_paths(int8_stem(stem))
     ex_feeds, tr_feeds = calibration_crops(model, calib_root, count)
     quantize_graph(ex_fp32, ex_q, ex_feeds)
-    quantize_graph(tr_fp32, tr_q, tr_feeds)
-    qspec = replace(spec, quantized=True, extra={**spec.extra, "calibration": f"{count} real crops from training clips of {calib_root}"})
+    quantize_graph(tr_fp32, tr_q, tr_feeds, keep_float_prefixes=TRACK_FLOAT_PREFIXES)
+    qspec = replace(
+        spec,
+        quantized=True,
+        extra={
+            **spec.extra,
+            "calibration": f"{count} real crops from training clips of {calib_root}, percentile 99.99",
+            "int8_scope": "exemplar graph whole; track graph all but the backbone",
+        },
+    )
     write_metadata(ex_q, qspec)
     write_metadata(tr_q, qspec)
     return ex_q, tr_q
