@@ -68,7 +68,8 @@ class CommandTarget(Protocol):
     def note_gcs(self) -> None: ...
 
 
-def _numbers(name: str, value: Any, n: int) -> tuple[float, ...]:
+def number_list(name: str, value: Any, n: int) -> tuple[float, ...]:
+    """`value` as `n` finite floats (a JSON list; bools are not numbers); CommandError names `name`."""
     if not isinstance(value, list | tuple) or len(value) != n:
         raise CommandError(f"{name} must be a list of {n} numbers, got {value!r}")
     out = []
@@ -95,11 +96,11 @@ def parse_command(data: dict[str, Any]) -> Command:
         if has_box == has_point:
             raise CommandError("follow needs exactly one of bbox [x, y, w, h] or point [x, y] (pixels)")
         if has_box:
-            x, y, w, h = _numbers("bbox", data["bbox"], 4)
+            x, y, w, h = number_list("bbox", data["bbox"], 4)
             if w <= 0 or h <= 0:
                 raise CommandError(f"bbox needs positive width and height, got {data['bbox']!r}")
             return FollowCommand(bbox=(x, y, w, h))
-        px, py = _numbers("point", data["point"], 2)
+        px, py = number_list("point", data["point"], 2)
         return FollowCommand(point=(px, py))
     if name == "set":
         key = data.get("key")

@@ -20,6 +20,8 @@ import threading
 from dataclasses import dataclass
 from typing import Any
 
+from app.commands import number_list
+from app.errors import CommandError
 from app.gcs_ui.errors import CommandRejected
 from app.gcs_ui.vehicle import VehicleSnapshot
 
@@ -39,14 +41,13 @@ class PageCommand:
 
 
 def _numbers(value: Any, n: int, name: str) -> tuple[float, ...]:
-    if not isinstance(value, list) or len(value) != n:
+    """The vehicle's own check (app.commands.number_list), refused here before anything is sent."""
+    if not isinstance(value, list):  # JSON gives lists only
         raise CommandRejected(f"{name} must be a list of {n} numbers, got {value!r}")
-    out = []
-    for v in value:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise CommandRejected(f"{name} must be {n} finite numbers, got {value!r}")
-        out.append(float(v))
-    return tuple(out)
+    try:
+        return number_list(name, value, n)
+    except CommandError as exc:
+        raise CommandRejected(str(exc)) from None
 
 
 def parse_page_command(body: Any) -> PageCommand:
