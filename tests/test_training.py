@@ -347,3 +347,32 @@ def test_train_and_export_commands_import_without_torch() -> None:
     )
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=60)
+
+
+def _write_got10k(root: Path, seqs: list[SyntheticSequence]) -> None:
+    for seq in seqs:
+        d = root / seq.name
+        d.mkdir(parents=True)
+        for i in range(len(seq)):
+            cv2.imwrite(str(d / f"{i + 1:08d}.jpg"), seq.read_frame(i))
+        rows = ["NaN,NaN,NaN,NaN" if a else ",".join(f"{v:.2f}" for v in b) for b, a in zip(seq.boxes, seq.absent, strict=True)]
+        (d / "groundtruth.txt").write_text("\n".join(rows) + "\n")
+        (d / "absence.label").write_text("\n".join("1" if a else "0" for a in seq.absent) + "\n")
+
+
+@pytest.mark.slow
+def test_ddp_two_process_torchrun_trains_a_few_steps(tmp_path: Path) -> None:
+    nano = shared_path("peers", "nanotrack", "v2", "pytorch", "nanotrackv2.pth")
+    data = tmp_path / "data"
+    _write_got10k(data, _tiny_synthetic(3, seed=9, length=10))
+    out = tmp_path / "run"
+    torchrun = Path(sys.executable).with_name("torchrun")
+    cmd = [
+        str(torchrun), "--standalone", "--nproc_per_node=2", "-m", "app.cli", "train", "--config", "pi",
+        "--data", str(data), "--out", str(out), "--minutes", "0.001", "--round-samples", "8",
+        "--synthetic", "0", "--init", str(nano), "--no-progress",
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1]), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (out / "last.pt").is_file() and (out / "work_rank1").is_dir()
