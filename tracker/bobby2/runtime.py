@@ -6,9 +6,12 @@ post-processing. The exemplar graph runs only at init and when the buffer is ref
 tracked frames, confident frames only). Dropped frames (every η-th, or adaptively after a frame that
 overran its time budget) run nothing and return the constant-velocity prediction.
 
-When objectness falls below the presence threshold the target is reported absent (box = last belief)
-and the search crop widens by `redetect_growth` per lost frame, up to the square that covers the
-whole frame; the first confident detection re-locks and the search returns to its normal size.
+When objectness falls below the presence threshold the target is reported absent (box = last belief).
+After `redetect_patience` lost frames the search crop widens by `redetect_growth` per lost frame, up
+to the square that covers the whole frame, or, when the target would shrink below
+`redetect_min_target_px` in such a crop, up to that size and then scanning the frame one window
+position per frame. The first detection above the (re-lock) threshold re-locks and the search returns
+to its normal size.
 
 This module imports onnxruntime, numpy and OpenCV only: never torch.
 """
