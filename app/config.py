@@ -15,6 +15,7 @@ through exactly the same checks.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -463,6 +464,11 @@ def load_config(path: str | Path | None = None) -> AppConfig:
 
 def default_toml() -> str:
     """The defaults as TOML text (what `app/default_config.toml` must say); used by a test and `doctor`."""
+    return to_toml(AppConfig(), notes=True)
+
+
+def to_toml(config: AppConfig, *, notes: bool = False) -> str:
+    """Every key of `config` as TOML that `load_config` reads back; with `notes`, each key's HELP line above it."""
     lines: list[str] = []
 
     def emit(section: str, obj: Any) -> None:
@@ -473,27 +479,30 @@ def default_toml() -> str:
             if dataclasses.is_dataclass(v):
                 nested.append((f"{section}.{f.name}", v))
                 continue
-            note = HELP.get(f"{section}.{f.name}")
+            note = HELP.get(f"{section}.{f.name}") if notes else None
             if note:
                 lines.append(f"# {note}")
-            lines.append(f"{f.name} = {_toml_literal(v)}")
+            lines.append(f"{f.name} = {_toml_literal(v, f'{section}.{f.name}')}")
         lines.append("")
         for name, sub in nested:
             emit(name, sub)
 
-    defaults = AppConfig()
     for name in SECTIONS:
-        emit(name, getattr(defaults, name))
+        emit(name, getattr(config, name))
     return "\n".join(lines)
 
 
-def _toml_literal(v: Any) -> str:
+def _toml_literal(v: Any, key: str) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return json.dumps(v)  # JSON string escapes are valid TOML basic-string escapes
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
     if isinstance(v, tuple | list):
-        return "[" + ", ".join(_toml_literal(x) for x in v) + "]"
+        return "[" + ", ".join(_toml_literal(x, key) for x in v) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{k} = {_toml_literal(x)}" for k, x in v.items()) + "}"
-    return repr(v)
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_literal(x, key)}" for k, x in v.items()) + "}"
+    raise ConfigError(f"{key}: value {v!r} cannot be written as TOML")

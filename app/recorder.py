@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from app.config import AppConfig, RecorderConfig, validate_section
+from app.config import AppConfig, RecorderConfig, to_toml, validate_section
 from app.errors import ConfigError
 from app.records import CycleRecord
 from drivers.clock import Clock
@@ -97,41 +97,11 @@ def sent_to_dict(sp: Any) -> dict[str, Any]:
 
 def config_to_toml(config: AppConfig) -> str:
     """Every key of `config` as TOML (the recorded `config.toml`; `app.config.load_config` reads it)."""
-    from app.config import SECTIONS
-
-    lines = [f"# The config this flight ran with (from {config.source}).", ""]
-
-    def literal(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, int):
-            return str(v)
-        if isinstance(v, float):
-            return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-        if isinstance(v, tuple | list):
-            return "[" + ", ".join(literal(x) for x in v) + "]"
-        if isinstance(v, dict):
-            return "{" + ", ".join(f"{json.dumps(str(k))} = {literal(x)}" for k, x in v.items()) + "}"
-        raise RecorderError(f"config value {v!r} cannot be written as TOML")
-
-    def emit(name: str, obj: Any) -> None:
-        lines.append(f"[{name}]")
-        nested = []
-        for f in dataclasses.fields(obj):
-            v = getattr(obj, f.name)
-            if dataclasses.is_dataclass(v):
-                nested.append((f"{name}.{f.name}", v))
-            else:
-                lines.append(f"{f.name} = {literal(v)}")
-        lines.append("")
-        for sub_name, sub in nested:
-            emit(sub_name, sub)
-
-    for section in SECTIONS:
-        emit(section, getattr(config, section))
-    return "\n".join(lines)
+    try:
+        body = to_toml(config)
+    except ConfigError as exc:
+        raise RecorderError(f"config {exc}") from None
+    return f"# The config this flight ran with (from {config.source}).\n\n{body}"
 
 
 # ------------------------------------------------------------------------------------- wrappers
