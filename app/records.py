@@ -27,16 +27,16 @@ class SafetyState(Enum):
     HOLD = "HOLD"  # a gate failed (stale frames, ground station lost): zero setpoint sent, waiting
 
 
-def _clean(value: Any) -> Any:
+def json_ready(value: Any) -> Any:
     """JSON has no NaN/inf: map them to None, recursively; enums to their value; tuples to lists."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, Enum):
         return value.value
     if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
+        return {k: json_ready(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_clean(v) for v in value]
+        return [json_ready(v) for v in value]
     return value
 
 
@@ -65,7 +65,7 @@ class TargetEstimate:
     accepted: bool = False  # this cycle's measurement passed the gate and updated the filter
 
     def to_dict(self) -> dict[str, Any]:
-        return _clean(asdict(self))
+        return json_ready(asdict(self))
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,7 +90,7 @@ class SafetyDecision:
 def setpoint_to_dict(sp: Setpoint | None) -> dict[str, Any] | None:
     if sp is None:
         return None
-    d = _clean(asdict(sp))
+    d = json_ready(asdict(sp))
     d["type"] = type(sp).__name__
     return d
 
@@ -132,12 +132,12 @@ class CycleRecord:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "t": _clean(self.t),
+            "t": json_ready(self.t),
             "seq": self.seq,
-            "t_capture": _clean(self.t_capture),
+            "t_capture": json_ready(self.t_capture),
             "frame_size": list(self.frame_size) if self.frame_size else None,
-            "box": _clean(self.box) if self.box is not None else None,
-            "score": _clean(self.score),
+            "box": json_ready(self.box) if self.box is not None else None,
+            "score": json_ready(self.score),
             "present": self.present,
             "estimate": self.estimate.to_dict() if self.estimate is not None else None,
             "state": self.state.value,
@@ -147,12 +147,12 @@ class CycleRecord:
             "transition": self.transition,
             "mode": self.mode,
             "armed": self.armed,
-            "heartbeat_age": _clean(self.heartbeat_age),
-            "attitude": _clean(self.attitude),
-            "rates": _clean(self.rates),
-            "latency": _clean(self.latency),
-            "track_ms": _clean(self.track_ms),
-            "extra": _clean(self.extra),
+            "heartbeat_age": json_ready(self.heartbeat_age),
+            "attitude": json_ready(self.attitude),
+            "rates": json_ready(self.rates),
+            "latency": json_ready(self.latency),
+            "track_ms": json_ready(self.track_ms),
+            "extra": json_ready(self.extra),
         }
 
     @staticmethod

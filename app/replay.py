@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from app.records import json_ready
+
 log = logging.getLogger(__name__)
 
 LOGGED = "logged"  # --tracker logged: the recorded tracker outputs
@@ -878,7 +880,7 @@ def run(args: argparse.Namespace) -> int:
     if errors:
         out = {**out, "errors": errors} if isinstance(out, dict) else out
     Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.report).write_text(json.dumps(_finite(out), indent=1, allow_nan=False) + "\n")
+    Path(args.report).write_text(json.dumps(json_ready(out), indent=1, allow_nan=False) + "\n")
     print(f"{'flight':<24} {'tracker':<10} {'steps':>7} {'sends':>6} {'same':>9} {'different':>9} "
           f"{'states':>6} {'AO':>6} {'identical':>9}")
     for r in reports:
@@ -891,14 +893,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"tu3-follow replay: {e}", file=sys.stderr)
     print(f"report: {args.report}")
     return 1 if errors else 0
-
-
-def _finite(o: Any) -> Any:
-    """JSON without NaN/inf (None instead), recursively."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_finite(v) for v in o]
-    return o

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from app.records import CycleRecord, SafetyState
+from app.records import CycleRecord, SafetyState, json_ready
 from sim_harness.cameras import FrameTruth
 from sim_harness.mock_vehicle import SetpointRecord, VehicleSnapshot
 
@@ -103,7 +103,7 @@ class ScenarioReport:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["passed"] = self.passed
-        return _json_clean(d)
+        return json_ready(d)
 
     def summary_lines(self) -> list[str]:
         def f(v: float | None, fmt: str = ".2f", unit: str = "") -> str:
@@ -134,16 +134,6 @@ class ScenarioReport:
 
 def _short(text: str, n: int = 110) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."
-
-
-def _json_clean(v: Any) -> Any:
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _json_clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_json_clean(x) for x in v]
-    return v
 
 
 # ---------------------------------------------------------------------------- safety
