@@ -23,8 +23,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from drivers.clock import Clock
+from drivers.clock import Clock, MonotonicClock
 from drivers.frames import Frame, FrameSourceError, SourceStats
+from drivers.sources import VideoFileSource
 from sim_harness.scene import CameraModel, Pose, SceneRenderer, TargetTruth
 
 log = logging.getLogger(__name__)
@@ -191,13 +192,9 @@ class Footage:
 
     @staticmethod
     def from_video(path: Path | str) -> Footage:
-        cap = cv2.VideoCapture(str(path))
-        if not cap.isOpened():
-            raise FrameSourceError(f"{path}: cannot open video")
-        fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
-        count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        cap.release()
-        return Footage((), None, float(fps), Path(path).stem, video=Path(path), video_frames=count)
+        """Its fps and frame count as the container reports them (the app's VideoFileSource reads it)."""
+        with VideoFileSource(path, MonotonicClock()) as video:
+            return Footage((), None, video.fps, Path(path).stem, video=Path(path), video_frames=video.frame_count)
 
     def __len__(self) -> int:
         return len(self.frames) if self.video is None else self.video_frames
@@ -209,10 +206,9 @@ class Footage:
                 raise FrameSourceError(f"{self.name}: no frames")
             img = cv2.imread(str(self.frames[0]), cv2.IMREAD_COLOR)
         else:
-            cap = cv2.VideoCapture(str(self.video))
-            ok, img = cap.read()
-            cap.release()
-            img = img if ok else None
+            with VideoFileSource(self.video, MonotonicClock()) as video:
+                frame = video.read()
+            img = None if frame is None else frame.image
         if img is None:
             raise FrameSourceError(f"{self.video or self.frames[0]}: cannot read the first frame")
         return img
@@ -236,7 +232,7 @@ class FootageCamera(ClockedCamera):
         self.hfov_deg = hfov_deg
         self.mount_pitch = math.radians(mount_pitch_deg)
         self._pose0: Pose | None = None
-        self._cap: cv2.VideoCapture | None = None
+        self._video: VideoFileSource | None = None  # frames in order, unpaced: the harness clock paces them
         self._cap_index = -1
         self._cap_frame: np.ndarray | None = None
         self._size: tuple[int, int] | None = None
@@ -246,16 +242,16 @@ class FootageCamera(ClockedCamera):
     def open(self) -> None:
         super().open()
         if self.footage.video is not None:
-            self._cap = cv2.VideoCapture(str(self.footage.video))
-            if not self._cap.isOpened():
-                raise FrameSourceError(f"{self.footage.video}: cannot open video")
+            self._video = VideoFileSource(self.footage.video, self.clock)
+            self._video.open()
+            self._cap_index = -1
         self._pose0 = None
 
     def close(self) -> None:
         super().close()
-        if self._cap is not None:
-            self._cap.release()
-            self._cap = None
+        if self._video is not None:
+            self._video.close()
+            self._video = None
 
     def _frame(self, index: int) -> np.ndarray | None:
         if self.footage.video is None:
@@ -265,14 +261,14 @@ class FootageCamera(ClockedCamera):
             if img is None:
                 raise FrameSourceError(f"{self.footage.frames[index]}: cannot read image")
             return img
-        if self._cap is None:
+        if self._video is None:
             raise FrameSourceError(f"{self.footage.video}: camera not open (call open())")
         while self._cap_index < index:
-            ok, img = self._cap.read()
-            if not ok:
+            frame = self._video.read()
+            if frame is None:
                 return None
             self._cap_index += 1
-            self._cap_frame = img
+            self._cap_frame = frame.image
         return self._cap_frame
 
     def _produce(self, now: float, seq: int) -> tuple[np.ndarray, FrameTruth] | None:
