@@ -379,29 +379,26 @@ def command_for_box(box: Sequence[float], width: int, height: int, point_box_siz
         return [min(1.0, max(0.0, c)) for c in out]
 
     target = (x, y, w, h)
-    best = None
-    for x1 in candidates(base[0]):
-        for x2 in candidates(base[2]):
-            bx = command_to_box(TrackCommand(TrackCommandKind.RECTANGLE, x1, base[1], x2, base[3], source="replay"),
-                                width, height, point_box_size)
-            if bx[0] == x and bx[2] == w:
-                best = (x1, x2)
-                break
-        if best:
-            break
-    x1, x2 = best or (base[0], base[2])
-    y_best = None
-    for y1 in candidates(base[1]):
-        for y2 in candidates(base[3]):
-            bx = command_to_box(TrackCommand(TrackCommandKind.RECTANGLE, x1, y1, x2, y2, source="replay"),
-                                width, height, point_box_size)
-            if bx[1] == y and bx[3] == h:
-                y_best = (y1, y2)
-                break
-        if y_best:
-            break
-    y1, y2 = y_best or (base[1], base[3])
-    cmd = TrackCommand(TrackCommandKind.RECTANGLE, x1, y1, x2, y2, source="replay")
+
+    def rect(c: Sequence[float]) -> TrackCommand:
+        return TrackCommand(TrackCommandKind.RECTANGLE, c[0], c[1], c[2], c[3], source="replay")
+
+    def search(axis: int, corners: list[float]) -> tuple[float, float]:
+        """Corners `axis` and `axis + 2` (0: x1, x2; 1: y1, y2) giving exactly the target's position and
+        size on that axis; the other axis is kept (command_to_box clips the two axes independently)."""
+        for lo in candidates(corners[axis]):
+            for hi in candidates(corners[axis + 2]):
+                trial = list(corners)
+                trial[axis], trial[axis + 2] = lo, hi
+                bx = command_to_box(rect(trial), width, height, point_box_size)
+                if bx[axis] == target[axis] and bx[axis + 2] == target[axis + 2]:
+                    return lo, hi
+        return corners[axis], corners[axis + 2]
+
+    corners = list(base)
+    corners[0], corners[2] = search(0, corners)
+    corners[1], corners[3] = search(1, corners)
+    cmd = rect(corners)
     exact = command_to_box(cmd, width, height, point_box_size) == target
     return cmd, exact
 
