@@ -135,6 +135,18 @@ def record_flight(tmp: Path, *, frames: int = 60, tracker: str = "kcf", frame_fo
             time.sleep(0.002)  # let the peer's heartbeats reach the link
         pipeline.stop(reason="end of test flight")
         source.close()
+        # Our heartbeats go out at 1 Hz of real time: a quick flight may hold none, so let one pass
+        # while the recorder is attached (the tlog must show both of our components).
+        hb_seen = threading.Event()
+
+        def watch(direction: str, packet: bytes) -> None:
+            if direction == "out" and packet[0] == 0xFD and packet[7:10] == b"\x00\x00\x00":
+                hb_seen.set()  # MAVLink 2 message id 0: HEARTBEAT
+
+        unsubscribe = link.on_bytes(watch)
+        assert hb_seen.wait(5.0), "the link sent no heartbeat within 5 s"
+        unsubscribe()
+        time.sleep(0.05)  # the camera component's heartbeat follows the onboard computer's
         rec.stop()
         time.sleep(0.1)
     finally:
