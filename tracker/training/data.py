@@ -216,6 +216,7 @@ class _Crop:
     side: float
     size: int
     key: int  # output slot: scene index (search crops) or bank index (exemplar crops)
+    scene: bool = False  # a search crop (the paper config cuts both kinds at the same size)
 
 
 class RoundBuilder:
@@ -317,7 +318,7 @@ class RoundBuilder:
                 bx, by, bw, bh = box_to_crop((x, y, w, h), center, X / s_x, X)
                 boxes[i] = (bx, by, bx + bw, by + bh)
                 present[i] = 1.0
-                scenes.append(_Crop(s, t, center[0], center[1], s_x, X, i))
+                scenes.append(_Crop(s, t, center[0], center[1], s_x, X, i, scene=True))
             else:
                 scenes.append(self._negative_crop(rng, s, t, ref, s_x, i))
             # exemplar slots: t-d, t-d-ξ, ...; slot 0 often the pinned first exemplar
@@ -361,7 +362,7 @@ class RoundBuilder:
         seq = self.sequences[s]
         if seq.absent[t]:  # the target is gone: look where it was last seen
             x, y, w, h = (float(v) for v in seq.boxes[ref])
-            return _Crop(s, t, x + w / 2, y + h / 2, s_x, self.cfg.search_size, key)
+            return _Crop(s, t, x + w / 2, y + h / 2, s_x, self.cfg.search_size, key, scene=True)
         if rng.random() < 0.6:
             h_img, w_img = self._frame_hw(s)
             x, y, w, h = (float(v) for v in seq.boxes[t])
@@ -369,13 +370,13 @@ class RoundBuilder:
                 cx, cy = rng.uniform(0, w_img), rng.uniform(0, h_img)
                 half = s_x / 2
                 if x > cx + half or x + w < cx - half or y > cy + half or y + h < cy - half:
-                    return _Crop(s, t, cx, cy, s_x, self.cfg.search_size, key)
+                    return _Crop(s, t, cx, cy, s_x, self.cfg.search_size, key, scene=True)
         s2 = int(rng.integers(0, len(self.sequences)))
         while s2 == s and len(self.sequences) > 1:
             s2 = int(rng.integers(0, len(self.sequences)))
         h_img, w_img = self._frame_hw(s2)
         f2 = int(rng.integers(0, len(self.sequences[s2].absent)))
-        return _Crop(s2, f2, rng.uniform(0, w_img), rng.uniform(0, h_img), s_x, self.cfg.search_size, key)
+        return _Crop(s2, f2, rng.uniform(0, w_img), rng.uniform(0, h_img), s_x, self.cfg.search_size, key, scene=True)
 
     # -- feature extraction -----------------------------------------------------------------------------
 
@@ -399,16 +400,16 @@ class RoundBuilder:
             by_frame[(c.seq, c.frame)].append(c)
         xf: torch.Tensor | None = None
         zf: torch.Tensor | None = None
-        pending: dict[int, list[tuple[_Crop, np.ndarray]]] = defaultdict(list)
+        pending: dict[bool, list[tuple[_Crop, np.ndarray]]] = defaultdict(list)
 
-        def flush(size: int) -> None:
+        def flush(scene: bool) -> None:
             nonlocal xf, zf
-            items = pending.pop(size, [])
+            items = pending.pop(scene, [])
             if not items:
                 return
             batch = np.ascontiguousarray(np.stack([a for _, a in items]).transpose(0, 3, 1, 2), np.float32)
             feats = torch.from_numpy(self.backbone(batch)).to(torch.float16)
-            if size == self.cfg.search_size:
+            if scene:
                 if xf is None:
                     xf = torch.zeros((len(scenes), *feats.shape[1:]), dtype=torch.float16)
                 xf[[c.key for c, _ in items]] = feats
@@ -423,11 +424,11 @@ class RoundBuilder:
             pad = tuple(float(v) for v in cv2.mean(frame)[:3])
             for c in by_frame[(s, f)]:
                 crop, _ = crop_square(frame, (c.cx, c.cy), c.side, c.size, pad_color=pad)  # type: ignore[arg-type]
-                pending[c.size].append((c, crop))
-                if len(pending[c.size]) >= self.batch_size:
-                    flush(c.size)
-        for size in list(pending):
-            flush(size)
+                pending[c.scene].append((c, crop))
+                if len(pending[c.scene]) >= self.batch_size:
+                    flush(c.scene)
+        for kind in list(pending):
+            flush(kind)
         if xf is None or zf is None:
             raise TrainingError("round produced no crops")
         return FeatureRound(xf, torch.from_numpy(slots), zf, torch.from_numpy(boxes), torch.from_numpy(present))
