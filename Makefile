@@ -63,7 +63,7 @@ bench: $(STAMP)
 	$(BIN)/tu3-follow bench --dataset $(SHARED)/data/sot --trackers bobby2,bobby2-int8,nano,csrt --json $(OUT)/bench.json
 
 train: $(STAMP)
-	$(BIN)/tu3-follow train --config pi --data $(SHARED)/data/sot --extra $(SHARED)/data/sot_extra --out runs/pi
+	$(BIN)/tu3-follow train --config pi --data $(SHARED)/data/sot --extra $(SHARED)/data/sot_extra --out runs/pi --minutes 60
 
 clean:
 	rm -rf $(VENV) $(OUT) build *.egg-info
