@@ -19,7 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_harness.cli", "fly the app against the mock vehicle on footage or a procedural scene"),
     "replay": ("app.replay", "re-run a recorded flight through tracker, smoother and controller"),
     "eval": ("tracker.evaluation", "score trackers on GOT-10k / OTB / UAV123 footage"),
-    "bench": ("tracker.bench", "per-stage timing of trackers at 1 and 2 threads"),
+    "bench": ("app.bench", "per-stage timing of trackers (and the smoother) at 1 and 2 threads"),
     "train": ("tracker.training.cli", "train BOBBY2 (needs the 'train' extra: torch)"),
     "export": ("tracker.training.export", "export a trained BOBBY2 checkpoint to ONNX (fp32 and int8)"),
     "experiment": ("tracker.experiments", "the BOBBY2 paper's experiments (buffer distractors, frame dropping)"),

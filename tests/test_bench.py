@@ -114,6 +114,8 @@ def test_bench_command_on_shared_clips(tmp_path: Path, capsys: pytest.CaptureFix
     for threads in ("1", "2"):
         kcf = data["results"][threads]["kcf"]
         assert kcf["stages"]["update"]["n"] == 14 and kcf["stages"]["update"]["p90_ms"] > 0
+        # The command is the app's: its Kalman smoother is timed after every update.
+        assert kcf["stages"]["smoothing"]["n"] == 14 and kcf["stages"]["smoothing"]["median_ms"] > 0
         assert (
             kcf["ratio_vs_first"]["update"] == 1.0
             and "update" in data["results"][threads]["null"]["ratio_vs_first"]

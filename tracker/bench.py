@@ -284,7 +284,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, extra_stages: Mapping[str, ExtraStage] | None = None) -> int:
+    """The `bench` command; `extra_stages` lets a caller time its own per-frame work (the app: smoothing)."""
     from tracker.evaluation import environment
     from tracker.registry import build_tracker, parse_names
 
@@ -302,6 +303,7 @@ def run(args: argparse.Namespace) -> int:
             build=lambda name, n: build_tracker(name, threads=n, nano_dir=args.nano_dir),
             frames=args.frames,
             threads=args.threads,
+            extra_stages=extra_stages,
             progress=not args.no_progress,
         )
     except (DatasetError, BenchError) as exc:
