@@ -235,6 +235,10 @@ def _frame_scores(result: SimResult) -> list[_FrameScore]:
     return out
 
 
+#: Event and cycle times on the manual clock agree to float rounding when the same step applied both.
+_SAME_CYCLE = 1e-6
+
+
 def _reactions(result: SimResult) -> list[dict[str, Any]]:
     out = []
     recs = result.records
@@ -242,7 +246,7 @@ def _reactions(result: SimResult) -> list[dict[str, Any]]:
     for ev in result.events:
         if ev.kind in ("engage",):
             continue
-        i = bisect.bisect_right(times, ev.t)
+        i = bisect.bisect_left(times, ev.t - _SAME_CYCLE)  # the cycle that applied the event reacts to it
         before = recs[i - 1].state if i > 0 else None
         change = next((r for r in recs[i:] if r.state is not before), None)
         out.append({
@@ -300,12 +304,22 @@ def score(result: SimResult) -> ScenarioReport:
     return rep
 
 
+def state_before(result: SimResult, t: float) -> str | None:
+    """The app's state in the last cycle before time `t` (None: no cycle yet)."""
+    prior = [r for r in result.records if r.t < t - _SAME_CYCLE]
+    return prior[-1].state.value if prior else None
+
+
 def time_to_state(result: SimResult, kind: str, states: Sequence[str]) -> tuple[float | None, str | None]:
-    """After the first event of `kind`: seconds until the app is first in one of `states`, and that state."""
+    """After the first event of `kind`: seconds until the app is first in one of `states`, and that state.
+
+    The cycle that applied the event counts (reaction 0 s). An app that was already in one of `states`
+    before the event did not react to it: (None, None), so such a check cannot pass vacuously.
+    """
     ev = next((e for e in result.events if e.kind == kind), None)
-    if ev is None:
+    if ev is None or state_before(result, ev.t) in states:
         return None, None
-    rec = next((r for r in result.records if r.t > ev.t and r.state.value in states), None)
+    rec = next((r for r in result.records if r.t >= ev.t - _SAME_CYCLE and r.state.value in states), None)
     return (rec.t - ev.t, rec.state.value) if rec is not None else (None, None)
 
 
@@ -331,7 +345,14 @@ def _checks(rep: ScenarioReport, exp: Any, result: SimResult) -> list[Check]:
     for want in exp.reactions:
         dt, state = time_to_state(result, want.kind, want.states)
         ok = dt is not None and dt <= want.within
-        got = "never" if dt is None else f"{dt:.2f} s -> {state}"
+        ev = next((e for e in result.events if e.kind == want.kind), None)
+        before = state_before(result, ev.t) if ev is not None else None
+        if dt is not None:
+            got = f"{dt:.2f} s -> {state}"
+        elif before in want.states:
+            got = f"already {before} before the event: nothing to react to"
+        else:
+            got = "never"
         checks.append(Check(f"reaction to {want.kind}", ok,
                             f"{got} (want {'/'.join(want.states)} within {want.within} s)"))
     if exp.final_states is not None:

@@ -18,7 +18,7 @@ import pytest
 from app.config import ControllerConfig
 from app.records import SafetyState
 from sim_harness.mock_vehicle import SetpointRecord
-from sim_harness.report import judge_setpoints, score
+from sim_harness.report import judge_setpoints, score, state_before, time_to_state
 from sim_harness.runner import AppliedEvent, RunOptions, SimResult
 from sim_harness.scenarios import SCENARIOS, Event, Scenario, ScenarioError, get_scenario
 
@@ -62,6 +62,22 @@ def test_pilot_mode_change_is_seen_within_a_heartbeat_and_never_undone(flown: Ca
     assert hb_after - t_loiter <= 1.0 + 1e-6
     states_after_back = {r.state for r in result.records if r.t > t_back}
     assert states_after_back == {SafetyState.IDLE}
+    # It was really following when the pilot took over, and the very next cycles show the disengage.
+    assert state_before(result, t_loiter) == "ENGAGED"
+    dt, state = time_to_state(result, "pilot_mode", ("IDLE",))
+    assert state == "IDLE" and dt is not None and dt <= hb_after - t_loiter + 0.2
+
+
+def test_a_reaction_check_cannot_pass_when_the_app_was_already_there(flown: Callable[[str], SimResult]) -> None:
+    result = flown("pilot-mode")
+    t_loiter = next(e.t for e in result.events if e.kind == "pilot_mode")
+    # The same flight, but as if the app had gone IDLE on its own before the pilot's change.
+    idle_early = [dataclasses.replace(r, state=SafetyState.IDLE) if r.t > t_loiter - 2.0 else r
+                  for r in result.records]
+    vacuous = dataclasses.replace(result, records=idle_early)
+    assert time_to_state(vacuous, "pilot_mode", ("IDLE",)) == (None, None)
+    check = next(c for c in score(vacuous).checks if c.name == "reaction to pilot_mode")
+    assert not check.passed and "already IDLE" in check.detail
 
 
 def test_operator_stop_sends_one_zero_then_nothing(flown: Callable[[str], SimResult]) -> None:
