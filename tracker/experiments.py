@@ -344,17 +344,9 @@ def _etas(text: str) -> tuple[int | None, ...]:
     return tuple(out)
 
 
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from exc
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tracker.evaluation import positive_int
+
     sub = parser.add_subparsers(dest="experiment", required=True, metavar="{distractors,dropping}")
     specs: list[tuple[str, str, Callable[[argparse.ArgumentParser], object]]] = [
         (
@@ -381,9 +373,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             "--tracker", default="bobby2", choices=("bobby2", "bobby2-int8", "bobby2-paper"), help="shipped model"
         )
         p.add_argument("--model", type=Path, help="model stem to use instead of --tracker (<stem>.track.onnx ...)")
-        p.add_argument("--threads", type=_positive, default=1, help="onnxruntime threads (default 1)")
+        p.add_argument("--threads", type=positive_int, default=1, help="onnxruntime threads (default 1)")
         p.add_argument("--xi", type=int, default=10, help="buffer refresh interval (default 10)")
-        p.add_argument("--max-frames", type=_positive, help="use only the first N frames of each sequence")
+        p.add_argument("--max-frames", type=positive_int, help="use only the first N frames of each sequence")
         p.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
         p.add_argument(
             "--set",
