@@ -159,34 +159,12 @@ def list_images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
 
 
-def read_groundtruth(path: str | os.PathLike[str]) -> np.ndarray:
-    """A GOT-10k groundtruth.txt: one "x,y,w,h" per line (commas, tabs or spaces) -> float array (N, 4).
-
-    Errors name the file and line. Lines of NaN (absent target) are kept as NaN.
-    """
-    p = Path(path)
-    rows: list[list[float]] = []
-    try:
-        lines = p.read_text().splitlines()
-    except OSError as e:
-        raise SourceError(f"{p}: cannot read: {e.strerror or e}") from e
-    for n, line in enumerate(lines, start=1):
-        text = line.strip()
-        if not text:
-            continue
-        parts = text.replace(",", " ").replace("\t", " ").split()
-        try:
-            values = [float(v) for v in parts]
-        except ValueError:
-            raise SourceError(f"{p}:{n}: not numbers: {text!r}") from None
-        if len(values) != 4:
-            raise SourceError(f"{p}:{n}: expected 4 values x,y,w,h, got {len(values)}")
-        rows.append(values)
-    return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
-
-
 class ImageFolderSource:
-    """Frames from a folder of images in name order (GOT-10k layout; groundtruth.txt is optional)."""
+    """Frames from a folder of images in name order (GOT-10k layout).
+
+    Ground truth beside the frames is a dataset matter: read it with `tracker.datasets` (the one reader,
+    with its checks), not here; drivers know nothing of tracking.
+    """
 
     def __init__(self, path: str | os.PathLike[str], clock: Clock, fps: float = 30.0, realtime: bool = False,
                  loop: bool = False) -> None:
@@ -203,11 +181,6 @@ class ImageFolderSource:
     @property
     def frame_count(self) -> int:
         return len(self.images)
-
-    def groundtruth(self) -> np.ndarray | None:
-        """Boxes (N, 4) x,y,w,h from groundtruth.txt next to the images, or None if there is none."""
-        gt = self.path / "groundtruth.txt"
-        return read_groundtruth(gt) if gt.is_file() else None
 
     def open(self) -> None:
         if self._open:

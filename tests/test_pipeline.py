@@ -172,11 +172,12 @@ def test_threaded_run_follows_and_stop_sends_zero() -> None:
 def test_real_tracker_on_real_footage_turns_toward_the_ground_truth(sot_dir: Path) -> None:
     """NanoTrack (OpenCV, the shared v2 model) on a shared clip, engaged on the first ground-truth box: the yaw commands that reach the
     copter over MAVLink have the sign of the true bearing whenever the target is clearly off-centre."""
-    from drivers.sources import ImageFolderSource, read_groundtruth
+    from drivers.sources import ImageFolderSource
+    from tracker.datasets import load_got10k_sequence
     from tracker.registry import build_tracker
 
     clip = sot_dir / "person12_1"
-    gt = read_groundtruth(clip / "groundtruth.txt")
+    gt = load_got10k_sequence(clip).boxes
     try:
         tracker = build_tracker("nano")
     except TrackerError as exc:

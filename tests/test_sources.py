@@ -12,7 +12,7 @@ from drivers.camera import V4L2Camera
 from drivers.clock import ManualClock
 from drivers.errors import SourceError
 from drivers.frames import FrameSourceError
-from drivers.sources import ImageFolderSource, VideoFileSource, open_source, read_groundtruth
+from drivers.sources import ImageFolderSource, VideoFileSource, open_source
 
 W, H, N = 96, 64, 12
 
@@ -78,7 +78,7 @@ def test_video_realtime_paces_on_the_clock_and_drops_late_frames(video: Path) ->
         assert src.stats.fps == pytest.approx(2 / 0.45)  # delivered rate: 3 frames in 0.45 s
 
 
-def test_image_folder_in_name_order_with_groundtruth(folder: Path) -> None:
+def test_image_folder_in_name_order(folder: Path) -> None:
     clock = ManualClock()
     src = ImageFolderSource(folder, clock, fps=25)
     with src:
@@ -87,8 +87,6 @@ def test_image_folder_in_name_order_with_groundtruth(folder: Path) -> None:
         while (f := src.read()) is not None:
             idx.append(index_of(f.image))
         assert idx == list(range(N))
-    gt = src.groundtruth()
-    assert gt is not None and gt.shape == (N, 4) and tuple(gt[3]) == (3, 4, 10, 20)
 
 
 def test_image_folder_realtime_and_loop(folder: Path) -> None:
@@ -105,28 +103,14 @@ def test_image_folder_realtime_and_loop(folder: Path) -> None:
         assert seen == list(range(N)) + [0, 1]
 
 
-def test_shared_got10k_clip_reads_with_its_groundtruth(sot_dir: Path) -> None:
+def test_shared_got10k_clip_reads(sot_dir: Path) -> None:
     clip = sot_dir / "bike1"  # the fixture skips when ../shared is absent
     if not clip.is_dir():
         pytest.skip(f"needs {clip}")
     with ImageFolderSource(clip, ManualClock()) as src:
         f = src.read()
         assert f is not None and f.image.ndim == 3 and f.image.shape[2] == 3
-        gt = src.groundtruth()
-        assert gt is not None and len(gt) == src.frame_count
-
-
-def test_bad_groundtruth_names_file_and_line(tmp_path: Path) -> None:
-    gt = tmp_path / "groundtruth.txt"
-    gt.write_text("1,2,3,4\n1,2,x,4\n")
-    with pytest.raises(SourceError, match=r"groundtruth.txt:2: not numbers"):
-        read_groundtruth(gt)
-    gt.write_text("1,2,3\n")
-    with pytest.raises(SourceError, match=r"groundtruth.txt:1: expected 4 values"):
-        read_groundtruth(gt)
-    gt.write_text("nan,nan,nan,nan\n1 2 3 4\n")
-    arr = read_groundtruth(gt)
-    assert np.isnan(arr[0]).all() and tuple(arr[1]) == (1, 2, 3, 4)
+        assert src.frame_count == len(list(clip.glob("*.jpg")))
 
 
 def test_errors_name_the_path(tmp_path: Path) -> None:
