@@ -24,10 +24,10 @@ class SmoothingStage:
 
     def __init__(self) -> None:
         self._smoother = Smoother(SmootherConfig())
-        self._t_last = float("inf")
+        self._t_last = float("-inf")
 
     def __call__(self, result: TrackResult, t_capture: float) -> None:
-        if t_capture <= self._t_last and self._t_last != float("inf"):
+        if t_capture <= self._t_last:  # time went back: a new clip
             self._smoother = Smoother(SmootherConfig())
         self._t_last = t_capture
         self._smoother.update(result, NOMINAL_FRAME_SIZE, t_capture, t_capture)
