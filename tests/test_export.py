@@ -86,7 +86,7 @@ def test_pi_export_matches_torch_and_int8_stays_close(tmp_path: Path, sot_dir: P
     for path in (ex_path, tr_path):
         meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
         got = ModelSpec.from_json(meta[METADATA_KEY])
-        assert got == spec and got.head == "map" and got.feature_shape == (48, 8, 8) and not got.quantized
+        assert got == spec and got.head == "map" and got.feature_shape == (96, 8, 8) and not got.quantized
     # int8: calibrated on real training crops; runs, marked quantized, and the peak stays put
     q_ex, q_tr = quantize_model(model, stem, sot_dir, spec, count=8)
     assert (q_ex, q_tr) == model_paths(int8_stem(stem))

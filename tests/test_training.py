@@ -33,7 +33,7 @@ from tracker.training.models import (
     load_alexnet_features,
     nanotrack_equivalence_input,
 )
-from tracker.training.split import VALIDATION_VIDEOS
+from tracker.training.split import TEST_VIDEOS, VALIDATION_VIDEOS
 from tracker.training.synth import SynthConfig, SyntheticSequence
 
 torch.set_num_threads(1)
@@ -101,7 +101,7 @@ def test_one_exemplar_buffer_reproduces_nanotrack(sot_dir: Path) -> None:
     model = _pretrained_pi()
     z, x = _real_crops(sot_dir)
     with torch.no_grad():
-        zf, xf = model.exemplar(z), model.backbone(x)
+        zf, xf = model.backbone(z), model.backbone(x)
         cls, loc = model.head(zf, xf)
         zbuf, zmask = nanotrack_equivalence_input(4, zf)
         one = model.track_features(xf, zbuf, zmask)
@@ -144,7 +144,7 @@ def test_pi_cost_is_within_the_pi_budget() -> None:
     model = Bobby2Pi().eval()
     z = torch.zeros(1, 3, 127, 127)
     x = torch.zeros(1, 3, 255, 255)
-    zbuf, zmask = torch.zeros(1, 4, 48, 8, 8), torch.ones(1, 4)
+    zbuf, zmask = model.exemplar(z)[:, None].repeat(1, 4, 1, 1, 1), torch.ones(1, 4)
 
     class Track(torch.nn.Module):
         def forward(self, x: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> torch.Tensor:
@@ -277,14 +277,15 @@ def test_round_builder_plans_positives_negatives_and_buffers() -> None:
     np.testing.assert_array_equal(both.batch(torch.tensor([30]))[1].numpy(), rnd.batch(torch.tensor([6]))[1].numpy())
 
 
-def test_split_keeps_validation_videos_out_of_training(sot_dir: Path) -> None:
+def test_split_keeps_validation_and_test_videos_out_of_training(sot_dir: Path) -> None:
     extra = shared_path("data", "sot_extra")
     train, val = load_sequences(sot_dir, extra)
     names = {s.name for s in train}
-    assert not names & VALIDATION_VIDEOS
+    assert not names & VALIDATION_VIDEOS and not names & TEST_VIDEOS
     assert {s.name for s in val} == VALIDATION_VIDEOS
     assert {"Crossing", "bike1", "boat1", "building4", "group1_1", "group1_3", "wakeboard10"} <= names
-    assert len(train) == 7 + 12
+    assert len(train) == 7 + 12 - len(TEST_VIDEOS)
+    assert {p.name for p in extra.iterdir()} >= TEST_VIDEOS
 
 
 def test_missing_or_malformed_dataset_is_a_clear_error(tmp_path: Path) -> None:

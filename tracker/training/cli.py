@@ -30,6 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-max-frames", type=int, default=None, help="cap frames per validation video")
     parser.add_argument("--validate-minutes", type=float, default=None, help="minutes between validations")
     parser.add_argument("--head-lr-scale", type=float, default=None, help="pi: NanoTrack head lr / lr (0 = frozen)")
+    parser.add_argument("--search-size", type=int, default=None, help="pi: scene crop side in pixels (default 255)")
+    parser.add_argument(
+        "--fusion", choices=("attention", "shared", "mean"), default=None, help="pi: buffer fusion (default attention)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs only)")
 
 
@@ -51,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
             overrides[key] = value
     try:
         cfg = TrainConfig.for_variant(args.config, **overrides)
+        cfg = cfg.with_model(search_size=args.search_size, fusion=args.fusion)
         result = train(cfg, args.data, args.extra, args.out, init=args.init, resume=args.resume, progress=not args.no_progress)
     except TrainingError as exc:
         log.error("%s", exc)

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from tracker.crop import box_to_crop, context_side, crop_square
 from tracker.training import TrainingError
-from tracker.training.split import is_validation
+from tracker.training.split import is_test, is_validation
 from tracker.training.synth import SynthConfig, SyntheticSequence
 
 log = logging.getLogger(__name__)
@@ -78,7 +78,8 @@ class SampleConfig:
 def load_sequences(data: Path, extra: Path | None) -> tuple[list[SequenceLike], list[SequenceLike]]:
     """(training, validation) sequences from a GOT-10k-layout root (+ optional extra root).
 
-    Validation videos (split.VALIDATION_VIDEOS) are only ever returned in the second list.
+    Validation videos (split.VALIDATION_VIDEOS) are only ever returned in the second list; test
+    videos (split.TEST_VIDEOS) are never returned.
     """
     from tracker.datasets import DatasetError, open_dataset
 
@@ -93,7 +94,8 @@ def load_sequences(data: Path, extra: Path | None) -> tuple[list[SequenceLike], 
         except DatasetError as exc:
             raise TrainingError(f"malformed dataset {root}: {exc}") from exc
         for s in seqs:
-            (val if is_validation(s.name) else train).append(s)
+            if not is_test(s.name):
+                (val if is_validation(s.name) else train).append(s)
     if not train:
         raise TrainingError(f"no training sequences in {', '.join(map(str, roots))}")
     return train, val

@@ -19,7 +19,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from tracker.training.backbone import BanHead, NanoBackbone
+from tracker.training.backbone import BanHead, NanoBackbone, PixelwiseCorrelation
 
 # Masked slots get this logit instead of -inf so the softmax stays finite in ONNX and int8.
 _MASKED_LOGIT = -1.0e4
@@ -34,11 +34,22 @@ class ModelConfig:
     search_size: int
     beta: int = 4
     context_amount: float = 0.5
-    fusion: Literal["attention", "mean"] = "attention"
+    # attention: a learned per-location softmax over the slots for each branch; shared: one such softmax,
+    # scored on the cls maps, weights both branches (half the fusion's cost); mean: no learned weights.
+    fusion: Literal["attention", "shared", "mean"] = "attention"
 
 
 PI = ModelConfig(variant="pi", exemplar_size=127, search_size=255)
 PAPER = ModelConfig(variant="paper", exemplar_size=224, search_size=224)
+
+
+def slot_sum(t: torch.Tensor) -> torch.Tensor:
+    """Sum over dim 1 (the β slots) as β - 1 adds: onnxruntime's ReduceSum over that axis of a 5-D
+    tensor cost about 60 µs per call at 1 thread, the adds a few µs (measured); same result."""
+    out = t[:, 0]
+    for k in range(1, t.shape[1]):
+        out = out + t[:, k]
+    return out
 
 
 class SlotFusion(nn.Module):
@@ -61,17 +72,20 @@ class SlotFusion(nn.Module):
 
     def forward(self, maps: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """maps [N,β,P,H,W], mask [N,β] (1 = slot valid) -> fused [N,P,H,W]."""
+        return slot_sum(self.weights(maps, mask) * maps)
+
+    def weights(self, maps: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """maps [N,β,P,H,W], mask [N,β] -> per-location slot weights [N,β,1,H,W] (0 on masked slots)."""
         n, beta, p, h, w = maps.shape
         m = mask.reshape(n, beta, 1, 1, 1)
-        mean = (maps * m).sum(dim=1) / m.sum(dim=1).clamp(min=1.0)
+        mean = slot_sum(maps * m) / m.sum(dim=1).clamp(min=1.0)
         if self.learned:
             pair = torch.cat([maps, mean.unsqueeze(1).expand(-1, beta, -1, -1, -1)], dim=2)
             logits = self.score(pair.reshape(n * beta, 2 * p, h, w)).reshape(n, beta, 1, h, w)
         else:
             logits = torch.zeros(n, beta, 1, h, w, dtype=maps.dtype, device=maps.device)
         logits = logits * m + (1.0 - m) * _MASKED_LOGIT
-        weights = torch.softmax(logits, dim=1)
-        return (weights * maps).sum(dim=1)
+        return torch.softmax(logits, dim=1)
 
 
 class ObjectnessHead(nn.Module):
@@ -104,16 +118,22 @@ class PiOutput:
 
 
 class Bobby2Pi(nn.Module):
-    """BOBBY2 `pi`: NanoTrack v2 features + exemplar buffer fusion + objectness."""
+    """BOBBY2 `pi`: NanoTrack v2 features + exemplar buffer fusion + objectness.
+
+    What the buffer holds (`exemplar()`) is each exemplar's correlation kernels for both branches
+    ([N, 96, 8, 8]: NanoTrack's two 1x1 kernel convs applied once, at refresh time), so a tracked
+    frame never recomputes them. `track()` consumes that buffer; `track_features()` is the training
+    form on cached backbone features.
+    """
 
     def __init__(self, config: ModelConfig = PI, detach_objectness: bool = True) -> None:
         super().__init__()
         self.config = config
         self.backbone = NanoBackbone()
         self.head = BanHead()
-        learned = config.fusion == "attention"
+        learned = config.fusion != "mean"
         self.fusion_cls = SlotFusion(learned=learned)
-        self.fusion_reg = SlotFusion(learned=learned)
+        self.fusion_reg = None if config.fusion == "shared" else SlotFusion(learned=learned)
         self.objectness = ObjectnessHead()
         self.detach_objectness = detach_objectness
 
@@ -133,31 +153,50 @@ class Bobby2Pi(nn.Module):
         """
         return self.config.search_size / 2.0 - (self.score_size // 2) * self.stride
 
+    def buffer_features(self, zf: torch.Tensor) -> torch.Tensor:
+        """Backbone features [N,48,h,w] -> both branches' correlation kernels [N,96,h,w]."""
+        return torch.cat([self.head.corr_pw_cls.conv_kernel(zf), self.head.corr_pw_reg.conv_kernel(zf)], dim=1)
+
     def exemplar(self, z: torch.Tensor) -> torch.Tensor:
-        return self.backbone(z)
+        """Raw BGR exemplar crop -> what one buffer slot holds."""
+        return self.buffer_features(self.backbone(z))
 
-    def _branch(
-        self, corr: nn.Module, fusion: SlotFusion, xf: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor
-    ) -> torch.Tensor:
-        n, beta, c, h, w = zbuf.shape
-        kernels = corr.kernel(zbuf.reshape(n * beta, c, h, w))  # type: ignore[operator]
-        search = corr.search(xf)  # type: ignore[operator]
+    @staticmethod
+    def _maps(corr: PixelwiseCorrelation, kbuf: torch.Tensor, xf: torch.Tensor) -> torch.Tensor:
+        """kbuf [N,β,C,h,w] kernels, xf [N,48,H,W] -> channel-attended correlation maps [N,β,h*w,H,W]."""
+        n, beta, c, h, w = kbuf.shape
+        # every slot's h*w kernels against the scene in one matmul (no copy of the scene per slot)
+        kernels = kbuf.reshape(n, beta, c, h * w).transpose(2, 3).reshape(n, beta * h * w, c)
+        search = corr.search(xf)
         hh, ww = search.shape[2:]
-        search = search.unsqueeze(1).expand(-1, beta, -1, -1, -1).reshape(n * beta, c, hh, ww)
-        maps = corr.CA_layer(corr.correlate(kernels, search))  # type: ignore[operator]
-        return fusion(maps.reshape(n, beta, -1, hh, ww), zmask)
+        raw = corr.correlate(kernels, search).reshape(n * beta, h * w, hh, ww)
+        return corr.CA_layer(raw).reshape(n, beta, h * w, hh, ww)
 
-    def track_features(self, xf: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> PiOutput:
-        cls_corr = self._branch(self.head.corr_pw_cls, self.fusion_cls, xf, zbuf, zmask)
-        reg_corr = self._branch(self.head.corr_pw_reg, self.fusion_reg, xf, zbuf, zmask)
+    def track_kernels(self, xf: torch.Tensor, kbuf: torch.Tensor, zmask: torch.Tensor) -> PiOutput:
+        """Scene features + buffer (as `exemplar()` makes it) -> outputs."""
+        c = kbuf.shape[2] // 2
+        cls_maps = self._maps(self.head.corr_pw_cls, kbuf[:, :, :c], xf)
+        reg_maps = self._maps(self.head.corr_pw_reg, kbuf[:, :, c:], xf)
+        if self.fusion_reg is None:
+            weights = self.fusion_cls.weights(cls_maps, zmask)
+            cls_corr, reg_corr = slot_sum(weights * cls_maps), slot_sum(weights * reg_maps)
+        else:
+            cls_corr, reg_corr = self.fusion_cls(cls_maps, zmask), self.fusion_reg(reg_maps, zmask)
         cls, loc, cls_feat = self.head.towers(cls_corr, reg_corr)
         score = torch.softmax(cls, dim=1)[:, 1:2]
         if self.detach_objectness:
             cls_feat, score = cls_feat.detach(), score.detach()
         return PiOutput(cls, loc, self.objectness(cls_feat, score))
 
-    def track(self, x: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> PiOutput:
-        return self.track_features(self.backbone(x), zbuf, zmask)
+    def track_features(self, xf: torch.Tensor, zbuf: torch.Tensor, zmask: torch.Tensor) -> PiOutput:
+        """Training form: scene and buffer both as backbone features (zbuf [N,β,48,h,w])."""
+        n, beta = zbuf.shape[:2]
+        kbuf = self.buffer_features(zbuf.flatten(0, 1))
+        return self.track_kernels(xf, kbuf.reshape(n, beta, *kbuf.shape[1:]), zmask)
+
+    def track(self, x: torch.Tensor, kbuf: torch.Tensor, zmask: torch.Tensor) -> PiOutput:
+        """Raw BGR scene crop + buffer of `exemplar()` outputs -> outputs (the exported graph)."""
+        return self.track_kernels(self.backbone(x), kbuf, zmask)
 
     def trainable_groups(self, head_lr_scale: float) -> list[dict[str, object]]:
         """Fusion and objectness at the full rate; NanoTrack's head at `head_lr_scale` (0 = frozen)."""
@@ -165,7 +204,7 @@ class Bobby2Pi(nn.Module):
             {
                 "params": [
                     *self.fusion_cls.parameters(),
-                    *self.fusion_reg.parameters(),
+                    *(self.fusion_reg.parameters() if self.fusion_reg is not None else ()),
                     *self.objectness.parameters(),
                 ],
                 "lr_scale": 1.0,

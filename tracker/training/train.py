@@ -93,6 +93,23 @@ class TrainConfig:
             raise TrainingError(f"unknown config {variant!r} (choose pi or paper)")
         return dataclasses.replace(base, **overrides)
 
+    def with_model(self, search_size: int | None = None, fusion: str | None = None) -> TrainConfig:
+        """This config with another scene crop size (network and samples alike) or buffer fusion."""
+        cfg = self
+        if search_size is not None:
+            if search_size < self.model.exemplar_size:
+                raise TrainingError(f"--search-size {search_size} is smaller than the exemplar ({self.model.exemplar_size})")
+            cfg = dataclasses.replace(
+                cfg,
+                model=dataclasses.replace(cfg.model, search_size=search_size),
+                samples=dataclasses.replace(cfg.samples, search_size=search_size),
+            )
+        if fusion is not None:
+            if fusion not in ("attention", "shared", "mean"):
+                raise TrainingError(f"unknown fusion {fusion!r}")
+            cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, fusion=fusion))  # type: ignore[arg-type]
+        return cfg
+
 
 def config_to_dict(cfg: TrainConfig) -> dict[str, Any]:
     return asdict(cfg)
