@@ -18,9 +18,9 @@ How the cut is placed (`CutPlan`, fixed so the numbers are reproducible):
 - block of 30 frames or 20 % of the video, whichever is smaller: 30 frames is 1-2 s at these clips'
   rates (15-30 fps), about how long a turn away lasts; the 20 % cap keeps short clips mostly present,
   so AO still measures tracking rather than absence;
-- the block is taken from the middle of the donor video (away from its start and end, where the
-  donor's own camera motion is least typical) and scaled to cover this video's frame size, then
-  centre-cropped, so no aspect distortion gives the splice away.
+- the block is taken from the middle of the donor video (a fixed place; the donor's own target plays
+  no part) and scaled to cover this video's frame size, then centre-cropped, so no aspect distortion
+  gives the splice away (Human3 is portrait, the donors landscape).
 
 Which video donates the block (`BLOCK_SOURCES`) was chosen by looking at the donor frames: the donor
 must not show the receiver's object class at a similar scale, or "absent" would be wrong in spirit
