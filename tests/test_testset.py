@@ -87,11 +87,13 @@ def test_frames_are_the_source_frames_and_the_block_is_another_video(
     plain = load_got10k_sequence(out / video)
     cutaway = load_got10k_sequence(out / f"{video}_cut")
     assert len(plain) == len(src)
-    for i in range(len(src)):
-        original = src.read_frame(i)
-        np.testing.assert_array_equal(plain.read_frame(i), original)
+    # copied frames are byte-equal to the source's files (so pixel-equal and of the same size)
+    for i, original in enumerate(src.frame_paths):
         j = i if i < cut else i + length
-        np.testing.assert_array_equal(cutaway.read_frame(j), original)
+        data = original.read_bytes()
+        assert plain.frame_paths[i].read_bytes() == data
+        assert cutaway.frame_paths[j].read_bytes() == data
+    np.testing.assert_array_equal(cutaway.read_frame(cut + length), src.read_frame(cut))
     donor_name = cutaway.meta["block_source"]
     assert donor_name in TEST_VIDEOS and donor_name != video
     donor = load_got10k_sequence(source_root / donor_name)
