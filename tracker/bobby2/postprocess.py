@@ -11,6 +11,7 @@ Box head (the paper's FC head): the box is x1, y1, x2, y2 in crop pixels; no win
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,17 +31,23 @@ class Proposal:
     lr: float  # size learning rate for this frame, in [0, 1]
 
 
-def _change(r: np.ndarray) -> np.ndarray:
-    return np.maximum(r, 1.0 / r)
-
-
-def _sz(w: np.ndarray | float, h: np.ndarray | float) -> np.ndarray:
-    pad = (np.asarray(w) + np.asarray(h)) * 0.5
-    return np.sqrt(np.maximum((np.asarray(w) + pad) * (np.asarray(h) + pad), 1e-12))
+def _sz(w: float, h: float) -> float:
+    """SiamRPN's context size: sqrt((w + p) * (h + p)) with p = (w + h) / 2."""
+    pad = (w + h) * 0.5
+    return math.sqrt(max((w + pad) * (h + pad), 1e-12))
 
 
 class MapDecoder:
-    """Map-head decoding with the grid and cosine window computed once per model."""
+    """Map-head decoding with everything that depends only on the grid computed once per model.
+
+    `decode` runs on every tracked frame, and on a 12x12 or 16x16 map its cost is numpy's per-call
+    overhead, not arithmetic. So the location pixels, the weighted cosine window, every working array
+    and every view of one are made here, and `decode` is a fixed run of in-place float64 ufunc calls
+    (out passed positionally, which numpy handles faster than `out=`), followed by scalar Python maths
+    at the chosen location. The outputs are bit-for-bit those of the plain formulation in the module
+    docstring (tests/test_bobby2_postprocess.py keeps it as the reference). The working arrays make a
+    decoder unsafe to share between threads; each tracker owns its own.
+    """
 
     def __init__(
         self,
@@ -57,36 +64,96 @@ class MapDecoder:
         self.penalty_k = penalty_k
         self.window_influence = window_influence
         self.size_lr = size_lr
-        coords = offset + stride * np.arange(score_size, dtype=np.float64)
+        n = score_size
+        coords = offset + stride * np.arange(n, dtype=np.float64)
         self.px, self.py = np.meshgrid(coords, coords)  # crop pixel of location (i, j): px[i, j], py[i, j]
-        han = np.hanning(score_size) if score_size > 1 else np.ones(1)
+        han = np.hanning(n) if n > 1 else np.ones(1)
         self.window = np.outer(han, han)
         self.window /= max(float(self.window.max()), 1e-12)
+        # Grid constants: (px, py) stacked to meet loc's (left, top) and (right, bottom) halves in one
+        # call each, and the window's share of the blend.
+        self._pxy = np.stack([self.px, self.py])
+        self._keep = np.array(1.0 - window_influence)
+        self._window_term = self.window * window_influence
+        # Without a window the blend is p * 1.0 + 0.0, which leaves every p (so the argmax) as it is.
+        self._blend = window_influence != 0.0
+        self._neg_k = np.array(-penalty_k)  # -(x - 1) * k == (x - 1) * -k exactly: IEEE negation is exact
+        # Constants as 0-d float64 arrays: numpy takes them faster than Python floats, same values.
+        self._eps, self._half, self._one = np.array(1e-6), np.array(0.5), np.array(1.0)
+        # Working arrays and their views, reused on every frame. Inputs are copied into float64 first:
+        # a float32 operand against float64 makes each later call about twice as slow.
+        self._score = np.empty((n, n))
+        self._loc = np.empty((4, n, n))  # left, top, right, bottom distances
+        self._corners = np.empty((4, n, n))  # x1, y1, x2, y2
+        self._wh = np.empty((2, n, n))
+        self._pad = np.empty((n, n))
+        self._tmp2 = np.empty((2, n, n))
+        self._change = np.empty((2, n, n))  # scale change, aspect change
+        self._pscore = np.empty((n, n))
+        self._views = (
+            self._loc[:2],
+            self._loc[2:],
+            self._corners[:2],
+            self._corners[2:],
+            self._wh[0],
+            self._wh[1],
+            self._tmp2[0],
+            self._tmp2[1],
+            self._change[0],
+            self._change[1],
+        )
 
     def decode(self, cls: np.ndarray, loc: np.ndarray, target_w: float, target_h: float) -> Proposal:
         """Best proposal given the current target size (in crop pixels)."""
         n = self.score_size
-        score = np.asarray(cls, dtype=np.float64).reshape(n, n)
-        d = np.asarray(loc, dtype=np.float64).reshape(4, n, n)
-        x1 = self.px - d[0]
-        y1 = self.py - d[1]
-        x2 = self.px + d[2]
-        y2 = self.py + d[3]
-        w = np.maximum(x2 - x1, 1e-6)
-        h = np.maximum(y2 - y1, 1e-6)
-        s_c = _change(_sz(w, h) / _sz(max(target_w, 1e-6), max(target_h, 1e-6)))
-        r_c = _change((max(target_w, 1e-6) / max(target_h, 1e-6)) / (w / h))
-        penalty = np.exp(-(r_c * s_c - 1.0) * self.penalty_k)
-        pscore = penalty * score
-        pscore = pscore * (1.0 - self.window_influence) + self.window * self.window_influence
-        i, j = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
-        lr = float(np.clip(penalty[i, j] * score[i, j] * self.size_lr, 0.0, 1.0))
+        score, d, wh, pad, tmp2, ch, ps = self._score, self._loc, self._wh, self._pad, self._tmp2, self._change, self._pscore
+        d_lt, d_rb, c_lt, c_rb, w, h, t0, t1, s_c, r_c = self._views
+        np.copyto(score, np.asarray(cls).reshape(n, n))
+        np.copyto(d, np.asarray(loc).reshape(4, n, n))
+        tw = max(float(target_w), 1e-6)
+        th = max(float(target_h), 1e-6)
+        # Box corners and size of every proposal.
+        np.subtract(self._pxy, d_lt, c_lt)
+        np.add(self._pxy, d_rb, c_rb)
+        np.subtract(c_rb, c_lt, wh)
+        np.maximum(wh, self._eps, out=wh)  # maximum/minimum take out= only by keyword (numpy 2.4)
+        # Scale ratio sz(w, h) / sz(target), with sz(w, h) = sqrt((w + p) * (h + p)), p = (w + h) / 2.
+        # The plain formulation's max(., 1e-12) under the root is left out: with w, h >= 1e-6 the
+        # product is >= 4e-12, so it never changes a value (NaN stays NaN either way).
+        np.add(w, h, pad)
+        np.multiply(pad, self._half, pad)
+        np.add(wh, pad, tmp2)
+        np.multiply(t0, t1, s_c)
+        np.sqrt(s_c, s_c)
+        np.divide(s_c, _sz(tw, th), s_c)
+        # Aspect ratio (target w / h) / (w / h).
+        np.divide(w, h, r_c)
+        np.divide(tw / th, r_c, r_c)
+        # Both changes at once: max(r, 1 / r).
+        np.divide(self._one, ch, tmp2)
+        np.maximum(ch, tmp2, out=ch)
+        # penalty = exp(-(r_c * s_c - 1) * k), written over r_c.
+        penalty = r_c
+        np.multiply(r_c, s_c, penalty)
+        np.subtract(penalty, self._one, penalty)
+        np.multiply(penalty, self._neg_k, penalty)
+        np.exp(penalty, penalty)
+        np.multiply(penalty, score, ps)
+        if self._blend:
+            np.multiply(ps, self._keep, ps)
+            np.add(ps, self._window_term, ps)
+        k = int(ps.argmax())
+        i, j = divmod(k, n)
+        peak = score.item(k)
+        lr = min(max(penalty.item(k) * peak * self.size_lr, 0.0), 1.0)
+        px, py = self._pxy[:, i, j].tolist()
+        d0, d1, d2, d3 = d[:, i, j].tolist()
         return Proposal(
-            cx=float((x1[i, j] + x2[i, j]) / 2.0),
-            cy=float((y1[i, j] + y2[i, j]) / 2.0),
-            w=float(w[i, j]),
-            h=float(h[i, j]),
-            peak=float(score[i, j]),
+            cx=((px - d0) + (px + d2)) / 2.0,
+            cy=((py - d1) + (py + d3)) / 2.0,
+            w=w.item(k),
+            h=h.item(k),
+            peak=peak,
             lr=lr,
         )
 
