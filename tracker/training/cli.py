@@ -34,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--fusion", choices=("attention", "shared", "mean"), default=None, help="pi: buffer fusion (default attention)"
     )
+    parser.add_argument("--keep-snapshots", action="store_true", help="keep every validated checkpoint as step<N>.pt")
     parser.add_argument("--no-progress", action="store_true", help="no tqdm bar (logs only)")
 
 
@@ -43,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     overrides: dict[str, object] = {"minutes": args.minutes, "seed": args.seed, "threads": args.threads}
+    if args.keep_snapshots:
+        overrides["keep_snapshots"] = True
     for arg, key in (
         ("round_samples", "round_samples"),
         ("synthetic", "synthetic_sequences"),

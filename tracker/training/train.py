@@ -70,6 +70,9 @@ class TrainConfig:
     checkpoint_minutes: float = 3.0
     validate_minutes: float = 8.0
     val_max_frames: int = 120  # per validation video during training (0 = whole videos)
+    # Also keep every validated checkpoint as step<N>.pt (about 1.6 MB each for pi): the loop's own
+    # validator is a simplified tracker, so the runtime may rank checkpoints differently.
+    keep_snapshots: bool = False
     seed: int = 0
     # One thread: on this shared 2-core machine two OpenMP threads ran 25x slower (measured).
     threads: int = 1
@@ -341,6 +344,8 @@ def _train(
         rec["val_seconds"] = time.monotonic() - t0
         state.history.append(rec)
         log.info("validation step %d: AO %.3f SR50 %.3f SR75 %.3f TPR %s (%.0f s)", state.step, summary.AO, summary.SR50, summary.SR75, summary.TPR, rec["val_seconds"])
+        if cfg.keep_snapshots:
+            save_checkpoint(out / f"step{state.step:06d}.pt", payload())
         ao = float(summary.AO)
         if ao > state.best_ao:
             state.best_ao = ao
