@@ -104,6 +104,11 @@ class ExemplarBuffer:
         """Count one tracked (not dropped) frame towards the next refresh."""
         self._since_refresh += 1
 
+    def restart_cadence(self) -> None:
+        """Start counting towards the next refresh from zero without refreshing (after a re-lock: the
+        re-found target must be tracked ξ frames before one of its frames may enter the buffer)."""
+        self._since_refresh = 0
+
     def refresh_due(self) -> bool:
         """True once ξ tracked frames have passed since init or the last refresh.
 

@@ -58,6 +58,34 @@ class Bobby2Params:
     """A lost target is re-locked only at objectness >= this (None = presence_threshold): a whole-frame
     search sees more look-alikes than a normal window, so a stricter bar here avoids locking onto one."""
 
+    # --- re-lock gate (a detection while lost must pass all of these before `present` is True again) ---
+    relock_confirm: int = 3
+    """Consecutive agreeing detections (each passing the motion and appearance checks) needed to
+    re-lock; 1 = the first one re-locks. A one-frame objectness spike on clutter or a look-alike seen
+    in passing does not steer the drone (measured on the follow flight: a single 0.97 spike on a
+    background patch re-locked and refreshed the buffer with it)."""
+    relock_agree: float = 1.0
+    """Two detections agree when their centres are within this many target sizes (longest side of the
+    belief) of each other."""
+    relock_motion_base: float | None = 1.0
+    """Motion plausibility: a candidate must lie within (base + growth * lost frames) target sizes of
+    the last tracked centre; None = no motion check. The base covers the box jitter and the
+    frames the tracker needed to notice the loss."""
+    relock_motion_growth: float = 0.05
+    """Target sizes the plausible disc grows per lost frame: the target's top image speed plus the
+    camera's own turn while the app coasts. 0.05 at 15 fps is 0.75 sizes/s, a brisk walk of a
+    person (1.3 m/s for 1.75 m); it is per frame because the tracker sees frames, not clocks."""
+    relock_appearance: float | None = 0.85
+    """Appearance check: the candidate's exemplar features must have a cosine similarity with the
+    pinned first exemplar of at least this fraction of the bar calibrated from the tracker's own
+    history (see `relock_quantile`); None = no appearance check. Costs one exemplar-graph run per
+    candidate frame, nothing while tracking (refreshed exemplars are computed anyway)."""
+    relock_quantile: float = 0.1
+    """The calibrated bar is this quantile of the similarities seen between slot 0 and the
+    confidently tracked target (jittered init crops, then every buffer refresh)."""
+    relock_history: int = 64
+    """Similarity samples kept for the calibration (the newest; the init jitters come first)."""
+
     # --- search geometry and map-head post-processing (SiamRPN++ / NanoTrack) ---
     context_amount: float | None = None
     """Context factor c of the square crop; None = the model's value."""
@@ -109,6 +137,8 @@ class Bobby2Params:
             "relock_threshold",
             "window_influence",
             "size_lr",
+            "relock_appearance",
+            "relock_quantile",
         ):
             v = getattr(self, name)
             if v is not None and not (0.0 <= v <= 1.0):
@@ -127,6 +157,18 @@ class Bobby2Params:
             raise bad("redetect_min_target_px", "must be >= 0")
         if self.redetect_max_steps < 0:
             raise bad("redetect_max_steps", "must be >= 0")
+        if self.relock_confirm < 1:
+            raise bad("relock_confirm", "must be >= 1 (1 = the first detection re-locks)")
+        if not (self.relock_agree > 0 and math.isfinite(self.relock_agree)):
+            raise bad("relock_agree", "must be a finite number > 0 (target sizes)")
+        if self.relock_motion_base is not None and not (
+            self.relock_motion_base > 0 and math.isfinite(self.relock_motion_base)
+        ):
+            raise bad("relock_motion_base", "must be a finite number > 0 (target sizes) or None")
+        if not (self.relock_motion_growth >= 0 and math.isfinite(self.relock_motion_growth)):
+            raise bad("relock_motion_growth", "must be a finite number >= 0 (target sizes per lost frame)")
+        if self.relock_history < 1:
+            raise bad("relock_history", "must be >= 1")
 
     @property
     def drop_interval(self) -> int:

@@ -10,8 +10,10 @@ When objectness falls below the presence threshold the target is reported absent
 After `redetect_patience` lost frames the search crop widens by `redetect_growth` per lost frame, up
 to the square that covers the whole frame, or, when the target would shrink below
 `redetect_min_target_px` in such a crop, up to that size and then scanning the frame one window
-position per frame. The first detection above the (re-lock) threshold re-locks and the search returns
-to its normal size.
+position per frame (only positions the target could have reached). A detection above the (re-lock)
+threshold is only a candidate: `RelockGate` re-locks when it lies where the target could have gone,
+looks like the pinned first exemplar (a bar calibrated from the tracker's own history) and was
+seen on `relock_confirm` consecutive frames in one place; until then the target stays absent.
 
 This module imports onnxruntime, numpy and OpenCV only: never torch.
 """
@@ -21,7 +23,9 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -89,6 +93,153 @@ def _check_io(session: ort.InferenceSession, path: Path, inputs: dict[str, tuple
     out = {o.name for o in session.get_outputs()}
     if not outputs <= out:
         raise ModelFileError(f"{path}: missing outputs {sorted(outputs - out)} (has {sorted(out)})")
+
+
+def _cosine(a: np.ndarray, b: np.ndarray) -> float:
+    """Cosine similarity of two feature arrays, flattened (0 when either is all zeros)."""
+    fa, fb = np.ravel(a).astype(np.float64), np.ravel(b).astype(np.float64)
+    na, nb = float(np.linalg.norm(fa)), float(np.linalg.norm(fb))
+    return float(fa @ fb / (na * nb)) if na > 0 and nb > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class GateVerdict:
+    """What `RelockGate.check` decided about one candidate detection while the target is lost."""
+
+    accept: bool  # re-lock now
+    pending: bool  # passed the checks, waiting for more agreeing detections
+    reason: str  # why it was refused or is pending ("" when accepted)
+
+
+class RelockGate:
+    """Decides whether a detection made while the target is lost may re-lock the tracker.
+
+    Objectness cannot tell the target from a twin, so three independent checks run, cheapest first:
+    1. motion: the candidate must lie within (base + growth * lost frames) target sizes of the last
+       tracked centre (the target cannot have got further yet);
+    2. appearance: cosine similarity of its exemplar features with the pinned first exemplar must
+       reach `relock_appearance` x a bar calibrated from the similarities seen between slot 0 and the
+       confidently tracked target (what the buffer holds is opaque model features, so the scale of
+       the bar comes from the model itself, never from a constant);
+    3. confirmation: `relock_confirm` consecutive agreeing detections.
+    Pure logic on numbers (the tracker supplies similarities), so it is unit-tested on its own.
+    """
+
+    def __init__(self, params: Bobby2Params) -> None:
+        self.params = params
+        self._sims: deque[float] = deque(maxlen=params.relock_history)
+        self._anchor: tuple[float, float] = (0.0, 0.0)
+        self._size = 1.0
+        self._candidate: tuple[float, float] | None = None
+        self._streak = 0
+
+    # ------------------------------------------------------------ calibration
+    def reset(self) -> None:
+        """A new sequence: no history, no candidate."""
+        self._sims.clear()
+        self.miss()
+
+    def calibrate(self, similarity: float) -> None:
+        """One similarity between slot 0 and a confidently tracked view of the target."""
+        if math.isfinite(similarity):
+            self._sims.append(float(similarity))
+
+    @property
+    def samples(self) -> int:
+        return len(self._sims)
+
+    @property
+    def bar(self) -> float | None:
+        """The appearance bar now (None: the check is off or nothing calibrated it yet)."""
+        p = self.params
+        if p.relock_appearance is None or not self._sims:
+            return None
+        return p.relock_appearance * float(np.quantile(np.asarray(self._sims), p.relock_quantile))
+
+    # ----------------------------------------------------------------- motion
+    def lose(self, center: tuple[float, float], size: tuple[float, float]) -> None:
+        """The target was just lost at `center` with box size `size` (frame pixels)."""
+        self._anchor = (float(center[0]), float(center[1]))
+        self._size = max(float(size[0]), float(size[1]), 1.0)
+        self.miss()
+
+    def reach(self, lost_frames: int) -> float:
+        """Radius (frame pixels) around the last tracked centre where the target may be now."""
+        p = self.params
+        if p.relock_motion_base is None:
+            return math.inf
+        return self._size * (p.relock_motion_base + p.relock_motion_growth * max(lost_frames, 0))
+
+    def distance(self, center: tuple[float, float]) -> float:
+        return math.hypot(center[0] - self._anchor[0], center[1] - self._anchor[1])
+
+    def window_reachable(self, center: tuple[float, float], side: float, lost_frames: int) -> bool:
+        """True when a square search window (`center`, `side`) overlaps the plausible disc."""
+        r = self.reach(lost_frames)
+        if math.isinf(r):
+            return True
+        half = side / 2.0
+        dx = max(abs(self._anchor[0] - center[0]) - half, 0.0)
+        dy = max(abs(self._anchor[1] - center[1]) - half, 0.0)
+        return math.hypot(dx, dy) <= r
+
+    # ----------------------------------------------------------- confirmation
+    @property
+    def candidate(self) -> tuple[float, float] | None:
+        """Centre of the detection waiting for confirmation (None: no candidate)."""
+        return self._candidate
+
+    def miss(self) -> None:
+        """A frame without an acceptable detection: confirmation starts over."""
+        self._candidate = None
+        self._streak = 0
+
+    def check(
+        self,
+        center: tuple[float, float],
+        lost_frames: int,
+        similarity: Callable[[], float],
+        coarse: bool = False,
+        dip: bool = False,
+    ) -> GateVerdict:
+        """Judge one detection above the objectness bar; `similarity()` runs only when it is needed.
+
+        A `coarse` detection (from a widened or scanning window, where the target is a few pixels
+        and its position rough) is only checked for motion and becomes the place to look at closely
+        next frame; it neither counts towards confirmation nor is its appearance judged.
+        A `dip` (lost for no longer than the re-detection patience, still searched in the normal
+        window at the last position) needs only the motion check: an objectness dip on a hard frame,
+        typical of tiny targets, is not a loss, and the normal window holds no far look-alike.
+        """
+        p = self.params
+        d, r = self.distance(center), self.reach(lost_frames)
+        if d > r:
+            self.miss()
+            return GateVerdict(False, False, f"implausible: {d:.0f} px from the last position, "
+                               f"reach {r:.0f} px after {lost_frames} lost frames")
+        if coarse:
+            self._candidate, self._streak = (float(center[0]), float(center[1])), 0
+            return GateVerdict(False, True, "seen in a wide window: looking closer")
+        if dip:
+            self.miss()
+            return GateVerdict(True, False, "")
+        bar = self.bar
+        if bar is not None:
+            sim = similarity()
+            if not sim >= bar:
+                self.miss()
+                return GateVerdict(False, False, f"appearance: similarity {sim:.3f} to the first exemplar "
+                                   f"< bar {bar:.3f} ({len(self._sims)} samples)")
+        last = self._candidate
+        if self._streak > 0 and last is not None and math.hypot(center[0] - last[0], center[1] - last[1]) <= p.relock_agree * self._size:
+            self._streak += 1
+        else:
+            self._streak = 1
+        self._candidate = (float(center[0]), float(center[1]))
+        if self._streak >= p.relock_confirm:
+            self.miss()
+            return GateVerdict(True, False, "")
+        return GateVerdict(False, True, f"confirming {self._streak}/{p.relock_confirm}")
 
 
 class Bobby2Tracker:
@@ -160,6 +311,7 @@ class Bobby2Tracker:
         self._xchw = np.empty((3, X, X), np.uint8)
         self._zplanes = [self._zchw[c] for c in range(3)]
         self._xplanes = [self._xchw[c] for c in range(3)]
+        self.gate = RelockGate(params)
         self.last_timings: dict[str, float] = {}
         self._initialised = False
         self._reset_state((0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 0.0))
@@ -199,7 +351,12 @@ class Bobby2Tracker:
 
     def _reported_box(self, W: int, H: int) -> Box:
         """The belief clipped to the frame (the state keeps the unclipped box for the next crop)."""
-        x, y, w, h = self._box()
+        return self._clipped(self._box(), W, H)
+
+    @staticmethod
+    def _clipped(box: Box, W: int, H: int) -> Box:
+        """`box` clipped to the frame; a box (almost) outside keeps its size at the nearest edge."""
+        x, y, w, h = box
         x1, y1 = max(x, 0.0), max(y, 0.0)
         x2, y2 = min(x + w, float(W)), min(y + h, float(H))
         if x2 - x1 < 1.0 or y2 - y1 < 1.0:  # belief (almost) outside the frame: keep its size at the edge
@@ -225,7 +382,9 @@ class Bobby2Tracker:
         mean = frame.reshape(-1, 3).mean(axis=0)
         # SiamFC/pysot pad with the init frame's mean colour; computing it once keeps the crop cheap.
         self._reset_state((x + w / 2.0, y + h / 2.0), (w, h), (float(mean[0]), float(mean[1]), float(mean[2])))
-        self.buffer.reset(self.exemplar_features(frame, (x, y, w, h)))
+        first = self.exemplar_features(frame, (x, y, w, h))
+        self.buffer.reset(first)
+        self._seed_gate(frame, (x, y, w, h), first)
         self._initialised = True
         log.debug("%s: init at %s, buffer reset", self.name, (x, y, w, h))
 
@@ -239,6 +398,16 @@ class Bobby2Tracker:
         self._drops_in_row = 0
         self._refreshed = False
         return self._track_frame(frame)
+
+    def _seed_gate(self, frame: np.ndarray, box: Box, first: np.ndarray) -> None:
+        """Calibrate the appearance bar before the first refresh: the init target seen with the
+        misalignment a re-detection has (box shifted by a fifth of its size each way)."""
+        self.gate.reset()
+        if self.params.relock_appearance is None:
+            return
+        x, y, w, h = box
+        for dx, dy in ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2)):
+            self.gate.calibrate(_cosine(self.exemplar_features(frame, (x + dx * w, y + dy * h, w, h)), first))
 
     # -------------------------------------------------------------- dropping
     def _should_drop(self) -> bool:
@@ -269,6 +438,8 @@ class Bobby2Tracker:
         w, h = self._size
         side = context_side(w, h, self.context) * spec.search_size / spec.exemplar_size
         center = self._center
+        if self._lost > 0 and self.gate.candidate is not None:
+            return self.gate.candidate, side  # look again, closely, at the detection being confirmed
         steps = min(self._lost - p.redetect_patience, p.redetect_max_steps)
         if self._lost > 0 and steps > 0:
             normal = side
@@ -280,7 +451,9 @@ class Bobby2Tracker:
             if cap < wide and side < cover:
                 # The target would vanish in a window that sees the whole frame: scan the frame with
                 # the largest window that still shows it, one position per frame, the last known first.
-                grid = [center, *self._scan_grid(side, W, H)]
+                # Positions the target cannot have reached yet are skipped.
+                reach = [c for c in self._scan_grid(side, W, H) if self.gate.window_reachable(c, side, self._lost)]
+                grid = [center, *reach]
                 self._scan += 1
                 center = grid[self._scan % len(grid)]
         return center, side
@@ -310,6 +483,7 @@ class Bobby2Tracker:
         H, W = frame.shape[:2]
         X = spec.search_size
         t0 = self._timer()
+        confirming = self._lost > 0 and self.gate.candidate is not None  # window centred on a candidate
         center, side = self._search_window(W, H)
         self.search_center, self.search_side = center, side
         _, scale = crop_square(frame, center, side, X, self._pad, out=self._xcrop)
@@ -326,7 +500,7 @@ class Bobby2Tracker:
             obj = 0.0
         obj = min(max(obj, 0.0), 1.0)
         relocking = self._lost > 0
-        widened = relocking and self._lost > p.redetect_patience  # the window is off the last position
+        widened = relocking and self._lost > p.redetect_patience and not confirming  # window off the last position
         if self._decoder is not None and self._redetect_decoder is not None:
             # In a widened window the target can be anywhere: no cosine window pulling to the centre.
             decoder = self._redetect_decoder if widened else self._decoder
@@ -336,20 +510,48 @@ class Bobby2Tracker:
         threshold = p.presence_threshold
         if relocking and p.relock_threshold is not None:
             threshold = max(threshold, p.relock_threshold)
-        present = obj >= threshold
+        detected = obj >= threshold
+        present = detected
+        shown: Box | None = None  # a candidate being confirmed is shown (still absent) instead of the belief
+        if detected and relocking:
+            # The candidate is judged at the belief's size: a widened window's box size is coarse,
+            # and the target does not change size while unseen any more than the belief does.
+            cx, cy = (center[0] + (prop.cx - X / 2.0) / scale, center[1] + (prop.cy - X / 2.0) / scale)
+            w, h = self._size
+            cand = (cx - w / 2.0, cy - h / 2.0, w, h)
+            verdict = self.gate.check(
+                (cx, cy),
+                self._lost,
+                lambda: _cosine(self.exemplar_features(frame, cand), self.buffer.zbuf[0, 0]),
+                coarse=widened,
+                dip=self._lost <= p.redetect_patience and not confirming,
+            )
+            present = verdict.accept
+            if verdict.pending:
+                shown = cand
+            if not present:
+                log.debug("%s: frame %d candidate at %s (objectness %.3f) not re-locked: %s",
+                          self.name, self._frame, tuple(round(v) for v in cand), obj, verdict.reason)
+        elif relocking:
+            self.gate.miss()
         if present:
+            if relocking and self._lost > p.redetect_patience:
+                self.buffer.restart_cadence()  # a re-found target earns its way into the buffer again
             self._accept(prop, center, scale, W, H, relocking, widened)
         else:
+            if self._lost == 0:
+                self.gate.lose(self._last_tracked_center, self._size)
+                log.debug("%s: target lost at frame %d (objectness %.3f)", self.name, self._frame, obj)
             self._lost += 1
             self._velocity = (0.0, 0.0)
-            if self._lost == 1:
-                log.debug("%s: target lost at frame %d (objectness %.3f)", self.name, self._frame, obj)
         self._score, self._present = obj, present
         t4 = self._timer()
 
         self.buffer.tick()
         if present and self.buffer.refresh_due() and obj >= p.refresh_obj_threshold and prop.peak >= p.refresh_peak_threshold:
-            self.buffer.push(self.exemplar_features(frame, self._box()))
+            zf = self.exemplar_features(frame, self._box())
+            self.buffer.push(zf)
+            self.gate.calibrate(_cosine(zf, self.buffer.zbuf[0, 0]))
             self._refreshed = True
         t5 = self._timer()
         self._last_track_seconds = t5 - t0
@@ -360,7 +562,8 @@ class Bobby2Tracker:
             "postprocess": t4 - t3,
             "buffer": t5 - t4,
         }
-        return TrackResult(self._reported_box(W, H), obj, present)
+        box = self._clipped(shown, W, H) if shown is not None else self._reported_box(W, H)
+        return TrackResult(box, obj, present)
 
     def _accept(
         self, prop: Proposal, center: tuple[float, float], scale: float, W: int, H: int, relocking: bool, widened: bool
