@@ -33,6 +33,7 @@ import numpy as np
 from drivers.clock import Clock
 from drivers.errors import CameraError
 from drivers.frames import Frame, SourceStats
+from drivers.source_base import SourceBase
 
 logger = logging.getLogger(__name__)
 
@@ -199,7 +200,7 @@ def _backend_name(cap: Capture) -> str:
         return "?"
 
 
-class V4L2Camera:
+class V4L2Camera(SourceBase):
     """A FrameSource over a V4L2 webcam (or any Capture the factory returns), newest frame only."""
 
     def __init__(self, config: CameraConfig, clock: Clock, factory: CaptureFactory = open_v4l2) -> None:
@@ -275,13 +276,6 @@ class V4L2Camera:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
-
-    def __enter__(self) -> V4L2Camera:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     @property
     def stats(self) -> SourceStats:

@@ -23,6 +23,7 @@ from drivers.camera import CameraConfig, V4L2Camera
 from drivers.clock import Clock
 from drivers.errors import SourceError
 from drivers.frames import Frame, FrameSource, SourceStats
+from drivers.source_base import SourceBase
 
 logger = logging.getLogger(__name__)
 
@@ -78,7 +79,24 @@ class _Pacer:
         return SourceStats(fps=fps, frames=self.seq, dropped=self.dropped, reconnects=0, frame_age=age)
 
 
-class VideoFileSource:
+class _FootageSource(SourceBase):
+    """What the two footage sources share: the path, looping, and the _Pacer behind fps and stats."""
+
+    def __init__(self, path: str | os.PathLike[str], clock: Clock, fps: float, realtime: bool, loop: bool) -> None:
+        self.path = Path(path)
+        self.loop = loop
+        self._pacer = _Pacer(clock, fps, realtime)
+
+    @property
+    def fps(self) -> float:
+        return self._pacer.fps
+
+    @property
+    def stats(self) -> SourceStats:
+        return self._pacer.stats()
+
+
+class VideoFileSource(_FootageSource):
     """Frames of a video file through OpenCV (any container/codec its FFmpeg backend reads).
 
     `loop=True` starts again at the first frame at the end (the sequence number keeps counting).
@@ -86,16 +104,10 @@ class VideoFileSource:
 
     def __init__(self, path: str | os.PathLike[str], clock: Clock, realtime: bool = False, loop: bool = False,
                  fps: float | None = None) -> None:
-        self.path = Path(path)
-        self.loop = loop
+        super().__init__(path, clock, fps or 30.0, realtime, loop)
         self._cap: cv2.VideoCapture | None = None
         self._fps_override = fps
-        self._pacer = _Pacer(clock, fps or 30.0, realtime)
         self.frame_count = 0
-
-    @property
-    def fps(self) -> float:
-        return self._pacer.fps
 
     def open(self) -> None:
         if self._cap is not None:
@@ -137,17 +149,6 @@ class VideoFileSource:
             self._cap.release()
             self._cap = None
 
-    def __enter__(self) -> VideoFileSource:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @property
-    def stats(self) -> SourceStats:
-        return self._pacer.stats()
-
     def _require_open(self) -> cv2.VideoCapture:
         if self._cap is None:
             raise SourceError(f"{self.path}: read() before open()")
@@ -159,7 +160,7 @@ def list_images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
 
 
-class ImageFolderSource:
+class ImageFolderSource(_FootageSource):
     """Frames from a folder of images in name order (GOT-10k layout).
 
     Ground truth beside the frames is a dataset matter: read it with `tracker.datasets` (the one reader,
@@ -168,15 +169,9 @@ class ImageFolderSource:
 
     def __init__(self, path: str | os.PathLike[str], clock: Clock, fps: float = 30.0, realtime: bool = False,
                  loop: bool = False) -> None:
-        self.path = Path(path)
-        self.loop = loop
-        self._pacer = _Pacer(clock, fps, realtime)
+        super().__init__(path, clock, fps, realtime, loop)
         self.images: Sequence[Path] = ()
         self._open = False
-
-    @property
-    def fps(self) -> float:
-        return self._pacer.fps
 
     @property
     def frame_count(self) -> int:
@@ -218,17 +213,6 @@ class ImageFolderSource:
 
     def close(self) -> None:
         self._open = False
-
-    def __enter__(self) -> ImageFolderSource:
-        self.open()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @property
-    def stats(self) -> SourceStats:
-        return self._pacer.stats()
 
 
 def open_source(spec: str, clock: Clock, *, realtime: bool = False, loop: bool = False, fps: float = 30.0,

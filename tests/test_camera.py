@@ -287,3 +287,20 @@ def test_reopen_after_close_gives_fresh_frames(video: Path) -> None:
         assert f is not None and f.t_capture == 10.0  # nothing from the closed session comes back
     finally:
         cam.close()
+
+
+def test_with_block_stops_the_grabber_and_releases_even_when_it_raises(video: Path) -> None:
+    caps: list[cv2.VideoCapture] = []
+
+    def factory(cfg: CameraConfig) -> cv2.VideoCapture:
+        caps.append(cv2.VideoCapture(str(video)))  # free-running: the grabber is busy when the block raises
+        return caps[-1]
+
+    cam = V4L2Camera(config(), ManualClock(0.0), factory)
+    with pytest.raises(RuntimeError, match="boom"), cam as entered:
+        assert entered is cam and cam.read(timeout=2.0) is not None
+        raise RuntimeError("boom")
+    assert caps and not any(c.isOpened() for c in caps)  # released by __exit__ -> close()
+    assert not any(t.name == "camera-grabber" and t.is_alive() for t in threading.enumerate())
+    with pytest.raises(CameraError, match="before open"):
+        cam.read()

@@ -146,3 +146,16 @@ def test_open_source_picks_by_spec(video: Path, folder: Path) -> None:
     assert isinstance(vid, VideoFileSource) and vid.loop
     with pytest.raises(FrameSourceError, match="not a camera device, an image folder or a video file"):
         open_source(str(folder / "missing.mp4"), clock)
+
+
+def test_with_block_closes_footage_sources_even_when_it_raises(video: Path, folder: Path) -> None:
+    clock = ManualClock()
+    for src in (VideoFileSource(video, clock), ImageFolderSource(folder, clock)):
+        with pytest.raises(RuntimeError, match="boom"), src as entered:
+            assert entered is src and src.read() is not None
+            raise RuntimeError("boom")
+        with pytest.raises(SourceError, match="before open"):
+            src.read()  # closed by __exit__
+        with src:  # and a closed source opens again, from its first frame
+            f = src.read()
+            assert f is not None and index_of(f.image) == 0
