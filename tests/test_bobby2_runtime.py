@@ -216,8 +216,13 @@ def test_adaptive_dropping_after_an_overrun(toy_dir, budget, expected):
     assert got == expected
 
 
+# The re-detection geometry tests teleport the target across the frame, which the re-lock gate
+# (tests/test_bobby2_relock.py) rightly refuses: they switch its motion check and confirmation off.
+NO_GATE = {"relock_motion_base": None, "relock_confirm": 1}
+
+
 def test_redetection_widens_then_relocks(toy_dir):
-    t = make(toy_dir, redetect_patience=0, redetect_min_target_px=0.0)
+    t = make(toy_dir, redetect_patience=0, redetect_min_target_px=0.0, **NO_GATE)
     c = (120.0, 100.0)
     t.init(scene(c), box_of(c))
     for _ in range(3):
@@ -441,7 +446,7 @@ def test_redetection_waits_patience_and_keeps_the_target_visible(toy_dir):
 
 
 def test_redetection_scans_the_frame_when_the_target_is_small(toy_dir):
-    t = make(toy_dir, redetect_patience=0, redetect_min_target_px=10.0)
+    t = make(toy_dir, redetect_patience=0, redetect_min_target_px=10.0, **NO_GATE)
     c = (320.0, 240.0)
     t.init(scene(c), box_of(c))
     t.update(scene(c))
@@ -453,10 +458,12 @@ def test_redetection_scans_the_frame_when_the_target_is_small(toy_dir):
         r = t.update(scene(far))
         centres.add((round(t.search_center[0]), round(t.search_center[1])))
         assert t.search_side == pytest.approx(256.0, rel=0.01)
-        if r.present:
+        if t.gate.candidate is not None:
             break
-    assert r.present, "the scan never reached the target"
+    assert t.gate.candidate is not None, "the scan never reached the target"
     assert len(centres) > 1
+    r = t.update(scene(far))  # a scan's sighting is looked at closely (normal window) before re-locking
+    assert r.present and t.search_side < 256.0
     for _ in range(6):
         r = t.update(scene(far))
     assert r.present and iou(r.box, box_of(far)) > 0.85

@@ -382,9 +382,12 @@ class Bobby2Tracker:
         mean = frame.reshape(-1, 3).mean(axis=0)
         # SiamFC/pysot pad with the init frame's mean colour; computing it once keeps the crop cheap.
         self._reset_state((x + w / 2.0, y + h / 2.0), (w, h), (float(mean[0]), float(mean[1]), float(mean[2])))
-        first = self.exemplar_features(frame, (x, y, w, h))
+        jittered = self._jittered_exemplars(frame, (x, y, w, h))
+        first = self.exemplar_features(frame, (x, y, w, h))  # last, so the crop buffer shows the init crop
         self.buffer.reset(first)
-        self._seed_gate(frame, (x, y, w, h), first)
+        self.gate.reset()
+        for zf in jittered:
+            self.gate.calibrate(_cosine(zf, first))
         self._initialised = True
         log.debug("%s: init at %s, buffer reset", self.name, (x, y, w, h))
 
@@ -399,15 +402,14 @@ class Bobby2Tracker:
         self._refreshed = False
         return self._track_frame(frame)
 
-    def _seed_gate(self, frame: np.ndarray, box: Box, first: np.ndarray) -> None:
-        """Calibrate the appearance bar before the first refresh: the init target seen with the
-        misalignment a re-detection has (box shifted by a fifth of its size each way)."""
-        self.gate.reset()
+    def _jittered_exemplars(self, frame: np.ndarray, box: Box) -> list[np.ndarray]:
+        """Features of the init target seen with the misalignment a re-detection has (box shifted by
+        a fifth of its size each way): they calibrate the appearance bar before the first refresh."""
         if self.params.relock_appearance is None:
-            return
+            return []
         x, y, w, h = box
-        for dx, dy in ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2)):
-            self.gate.calibrate(_cosine(self.exemplar_features(frame, (x + dx * w, y + dy * h, w, h)), first))
+        shifts = ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2))
+        return [self.exemplar_features(frame, (x + dx * w, y + dy * h, w, h)).copy() for dx, dy in shifts]
 
     # -------------------------------------------------------------- dropping
     def _should_drop(self) -> bool:
@@ -444,7 +446,10 @@ class Bobby2Tracker:
         if self._lost > 0 and steps > 0:
             normal = side
             cover = float(max(W, H))  # the square that sees the whole frame
-            wide = min(side * p.redetect_growth**steps, cover)
+            # No larger than the square around the plausible disc: looking where the target cannot be
+            # yet only shrinks it in the crop (and shows the network more look-alikes).
+            disc = 2.0 * self.gate.reach(self._lost) + normal
+            wide = min(side * p.redetect_growth**steps, cover, disc)
             cap = max(w, h) * spec.search_size / p.redetect_min_target_px if p.redetect_min_target_px > 0 else math.inf
             side = max(min(wide, cap), normal)
             center = self._inside(center, side, W, H)
