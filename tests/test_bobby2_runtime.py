@@ -218,7 +218,7 @@ def test_adaptive_dropping_after_an_overrun(toy_dir, budget, expected):
 
 # The re-detection geometry tests teleport the target across the frame, which the re-lock gate
 # (tests/test_bobby2_relock.py) rightly refuses: they switch its motion check and confirmation off.
-NO_GATE = {"relock_motion_base": None, "relock_confirm": 1}
+NO_GATE: dict[str, Any] = {"relock_motion_base": None, "relock_confirm": 1}
 
 
 def test_redetection_widens_then_relocks(toy_dir):
