@@ -97,21 +97,7 @@ def spec_for(model: Bobby2Pi | Bobby2Paper, extra: dict[str, object]) -> ModelSp
     with torch.no_grad():
         zf = model.exemplar(torch.zeros(1, 3, cfg.exemplar_size, cfg.exemplar_size))
     c, h, w = (int(v) for v in zf.shape[1:])
-    if isinstance(model, Bobby2Pi):
-        return ModelSpec(
-            variant=cfg.variant,
-            head="map",
-            exemplar_size=cfg.exemplar_size,
-            search_size=cfg.search_size,
-            beta=cfg.beta,
-            feature_shape=(c, h, w),
-            context_amount=cfg.context_amount,
-            stride=model.stride,
-            score_size=model.score_size,
-            score_offset=model.score_offset,
-            extra=extra,
-        )
-    return ModelSpec(
+    spec = ModelSpec(
         variant=cfg.variant,
         head="box",
         exemplar_size=cfg.exemplar_size,
@@ -121,6 +107,9 @@ def spec_for(model: Bobby2Pi | Bobby2Paper, extra: dict[str, object]) -> ModelSp
         context_amount=cfg.context_amount,
         extra=extra,
     )
+    if isinstance(model, Bobby2Pi):  # the map head adds where its score map sits in the search crop
+        spec = replace(spec, head="map", stride=model.stride, score_size=model.score_size, score_offset=model.score_offset)
+    return spec
 
 
 def write_metadata(path: Path, spec: ModelSpec) -> None:
