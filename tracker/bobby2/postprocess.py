@@ -70,9 +70,10 @@ class MapDecoder:
         han = np.hanning(n) if n > 1 else np.ones(1)
         self.window = np.outer(han, han)
         self.window /= max(float(self.window.max()), 1e-12)
-        # Grid constants: (px, py) stacked to meet loc's (left, top) and (right, bottom) halves in one
-        # call each, and the window's share of the blend.
-        self._pxy = np.stack([self.px, self.py])
+        # Grid constants: (px, py, px, py), so that one add of the signed distances (-left, -top,
+        # right, bottom) gives every corner (a + -b is a - b exactly), and the window's share of the blend.
+        self._pxy = np.stack([self.px, self.py, self.px, self.py])
+        self._sign = np.broadcast_to(np.array([-1.0, -1.0, 1.0, 1.0]).reshape(4, 1, 1), (4, n, n)).copy()
         self._keep = np.array(1.0 - window_influence)
         self._window_term = self.window * window_influence
         # Without a window the blend is p * 1.0 + 0.0, which leaves every p (so the argmax) as it is.
@@ -80,10 +81,11 @@ class MapDecoder:
         self._neg_k = np.array(-penalty_k)  # -(x - 1) * k == (x - 1) * -k exactly: IEEE negation is exact
         # Constants as 0-d float64 arrays: numpy takes them faster than Python floats, same values.
         self._eps, self._half, self._one = np.array(1e-6), np.array(0.5), np.array(1.0)
-        # Working arrays and their views, reused on every frame. Inputs are copied into float64 first:
-        # a float32 operand against float64 makes each later call about twice as slow.
+        # Working arrays and their views, reused on every frame. Inputs are made float64 first (a
+        # float32 operand against float64 makes each later call about twice as slow); the sign array is
+        # full size because a broadcast operand costs more than the memory.
         self._score = np.empty((n, n))
-        self._loc = np.empty((4, n, n))  # left, top, right, bottom distances
+        self._loc = np.empty((4, n, n))  # -left, -top, right, bottom distances
         self._corners = np.empty((4, n, n))  # x1, y1, x2, y2
         self._wh = np.empty((2, n, n))
         self._pad = np.empty((n, n))
@@ -91,8 +93,6 @@ class MapDecoder:
         self._change = np.empty((2, n, n))  # scale change, aspect change
         self._pscore = np.empty((n, n))
         self._views = (
-            self._loc[:2],
-            self._loc[2:],
             self._corners[:2],
             self._corners[2:],
             self._wh[0],
@@ -106,15 +106,15 @@ class MapDecoder:
     def decode(self, cls: np.ndarray, loc: np.ndarray, target_w: float, target_h: float) -> Proposal:
         """Best proposal given the current target size (in crop pixels)."""
         n = self.score_size
-        score, d, wh, pad, tmp2, ch, ps = self._score, self._loc, self._wh, self._pad, self._tmp2, self._change, self._pscore
-        d_lt, d_rb, c_lt, c_rb, w, h, t0, t1, s_c, r_c = self._views
+        score, d, c, wh = self._score, self._loc, self._corners, self._wh
+        pad, tmp2, ch, ps = self._pad, self._tmp2, self._change, self._pscore
+        c_lt, c_rb, w, h, t0, t1, s_c, r_c = self._views
         np.copyto(score, np.asarray(cls).reshape(n, n))
-        np.copyto(d, np.asarray(loc).reshape(4, n, n))
+        np.multiply(np.asarray(loc).reshape(4, n, n), self._sign, d)
         tw = max(float(target_w), 1e-6)
         th = max(float(target_h), 1e-6)
         # Box corners and size of every proposal.
-        np.subtract(self._pxy, d_lt, c_lt)
-        np.add(self._pxy, d_rb, c_rb)
+        np.add(self._pxy, d, c)
         np.subtract(c_rb, c_lt, wh)
         np.maximum(wh, self._eps, out=wh)  # maximum/minimum take out= only by keyword (numpy 2.4)
         # Scale ratio sz(w, h) / sz(target), with sz(w, h) = sqrt((w + p) * (h + p)), p = (w + h) / 2.
@@ -146,11 +146,10 @@ class MapDecoder:
         i, j = divmod(k, n)
         peak = score.item(k)
         lr = min(max(penalty.item(k) * peak * self.size_lr, 0.0), 1.0)
-        px, py = self._pxy[:, i, j].tolist()
-        d0, d1, d2, d3 = d[:, i, j].tolist()
+        x1, y1, x2, y2 = c[:, i, j].tolist()
         return Proposal(
-            cx=((px - d0) + (px + d2)) / 2.0,
-            cy=((py - d1) + (py + d3)) / 2.0,
+            cx=(x1 + x2) / 2.0,
+            cy=(y1 + y2) / 2.0,
             w=w.item(k),
             h=h.item(k),
             peak=peak,
