@@ -1,25 +1,25 @@
-"""Static QDQ int8 quantisation of the BOBBY2 graphs, calibrated on real crops from training clips.
+"""Static QDQ int8 quantisation of the BOBBY2 graphs, with the nodes that matter kept float by measurement.
 
-Per-channel int8 weights, uint8 activations, QDQ format (onnxruntime.quantization.quantize_static),
-only Conv/MatMul/Gemm quantised: the softmaxes, sigmoids and the exp of the box branch stay float.
-Activation ranges: 99.99th percentile. The NanoTrack backbone (hard-swish, SE, depthwise convs) is
-quantisation-sensitive on the search branch, so the track graph quantises only what follows the
-backbone (correlation, fusion, towers, objectness); the exemplar graph (run once per refresh) is
-quantised whole. Measured with `tu3-follow eval`'s evaluate() on the 7 validation videos (interim pi
-model, fp32 AO 0.671): everything int8 0.617; fp32 exemplar + int8 track 0.615; depthwise convs kept
-float 0.633; backbone-only int8 0.618; head-only int8 (this choice) 0.654.
+Recipe (onnxruntime ``quantize_static``, QDQ format, only Conv/MatMul/Gemm): see `QuantRecipe`.
 Never dynamic quantisation: it turns convolutions into ConvInteger, 4-5x slower than fp32 here.
-Calibration crops come from training clips only (split.VALIDATION_VIDEOS are excluded), cut with
-tracker.crop exactly as the runtime cuts them.
+
+Which nodes stay float is measured, not guessed (`sensitivity`): every quantisable node of both graphs
+is quantised on its own (all others float) and the error it alone causes on the track outputs (cls map
+peak and values, loc at the peak, objectness; `OutputError`) is measured on held-out real crops.
+Nodes are then kept float greedily, worst first, until the whole int8 model's error is within the
+budget (`choose_exclusions`). Calibration and held-out crops both come from training clips only
+(split.VALIDATION_VIDEOS and split.TEST_VIDEOS are never read), cut with tracker.crop exactly as the
+runtime cuts them, from different random frames and shifts (different seeds).
 """
 
 from __future__ import annotations
 
 import logging
 import tempfile
-from dataclasses import replace
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -27,121 +27,457 @@ from tracker.crop import context_side, crop_square
 from tracker.model_io import ModelSpec, model_paths
 
 if TYPE_CHECKING:
+    import onnxruntime as ort
+
     from tracker.training.models import Bobby2Paper, Bobby2Pi
 
 log = logging.getLogger(__name__)
 
-QUANTIZED_OPS = ["Conv", "MatMul", "Gemm"]
-# ONNX node-name prefixes kept float in the track graph: the search-branch backbone.
-TRACK_FLOAT_PREFIXES = ("/backbone/", "/normalize/")
+QUANTIZED_OPS = ("Conv", "MatMul", "Gemm")
+Graph = Literal["exemplar", "track"]
+
+
+class QuantizeError(RuntimeError):
+    """int8 quantisation failed: no usable calibration crops, a graph without the expected outputs, ..."""
 
 
 def int8_stem(stem: Path) -> Path:
     return stem.with_name(stem.name + "-int8")
 
 
-def calibration_crops(
-    model: Bobby2Pi | Bobby2Paper, root: Path, count: int, seed: int = 0
-) -> tuple[list[dict[str, np.ndarray]], list[dict[str, np.ndarray]]]:
-    """(exemplar feeds, track feeds) from real training-clip frames."""
-    import torch
+@dataclass(frozen=True)
+class QuantRecipe:
+    """How activations and weights are calibrated and stored (the onnxruntime options that matter)."""
 
-    from tracker.training.data import load_sequences
+    method: Literal["minmax", "percentile", "entropy"] = "percentile"
+    percentile: float = 99.99
+    """Percentile of |activation| kept in range (method "percentile" only)."""
+    per_channel: bool = True
+    """One weight scale per output channel (depthwise convs need it)."""
+    activations: Literal["uint8", "int8"] = "uint8"
+    symmetric_activations: bool = False
 
-    train, _ = load_sequences(root, None)
-    cfg = model.config
-    X, Z, beta = cfg.search_size, cfg.exemplar_size, cfg.beta
+    def describe(self) -> str:
+        how = f"percentile {self.percentile}" if self.method == "percentile" else self.method
+        return (
+            f"{how}, {'per-channel' if self.per_channel else 'per-tensor'} int8 weights, "
+            f"{'symmetric ' if self.symmetric_activations else ''}{self.activations} activations"
+        )
+
+    def ort_options(self) -> dict[str, object]:
+        """Keyword arguments for onnxruntime.quantization.quantize_static."""
+        from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType
+
+        method = {
+            "minmax": CalibrationMethod.MinMax,
+            "percentile": CalibrationMethod.Percentile,
+            "entropy": CalibrationMethod.Entropy,
+        }[self.method]
+        extra: dict[str, object] = {"ActivationSymmetric": self.symmetric_activations}
+        if self.method == "percentile":
+            extra["CalibPercentile"] = self.percentile
+        return {
+            "quant_format": QuantFormat.QDQ,
+            "per_channel": self.per_channel,
+            "activation_type": QuantType.QUInt8 if self.activations == "uint8" else QuantType.QInt8,
+            "weight_type": QuantType.QInt8,
+            "op_types_to_quantize": list(QUANTIZED_OPS),
+            "calibrate_method": method,
+            "extra_options": extra,
+        }
+
+
+#: The export default (see the module docstring for how it was chosen).
+DEFAULT_RECIPE = QuantRecipe(percentile=99.999)
+#: Nodes kept float: the most sensitive ones by `sensitivity` (of about 113 in both graphs).
+KEEP_FLOAT = 8
+#: Held-out crops the sensitivity is measured on (training clips, another seed than calibration).
+HELD_OUT_CROPS = 96
+
+
+# --------------------------------------------------------------------------- crops
+
+
+@dataclass(frozen=True)
+class CropSet:
+    """Real crops cut as the runtime cuts them: per sample the exemplar crop of frame t, the β buffer
+    exemplar crops (t-1, t-1-ξ, ...), which slots are valid, and a search crop around frame t."""
+
+    z: np.ndarray  # [N, 3, Z, Z] float32 raw BGR
+    buffer: np.ndarray  # [N, β, 3, Z, Z]
+    zmask: np.ndarray  # [N, β] 1 = valid slot
+    x: np.ndarray  # [N, 3, X, X]
+    positive: np.ndarray  # [N] bool: the search crop is centred near the target (else 0.6-side shifts)
+
+    def __len__(self) -> int:
+        return int(self.x.shape[0])
+
+
+def calibration_crops(spec: ModelSpec, root: Path, count: int, seed: int = 0) -> CropSet:
+    """`count` samples from the training clips of the GOT-10k folder `root` (30 % off-target search crops)."""
+    from tracker.datasets import DatasetError, open_dataset
+    from tracker.training.split import is_test, is_validation
+
+    try:
+        train = [s for s in open_dataset(root) if not is_validation(s.name) and not is_test(s.name)]
+    except DatasetError as exc:
+        raise QuantizeError(f"calibration data {root}: {exc}") from exc
+    train = [s for s in train if int(np.count_nonzero(~np.asarray(s.absent))) >= 2]
+    if not train or count < 1:
+        raise QuantizeError(f"no training clip with 2+ visible frames in {root} (or count {count} < 1)")
+    X, Z, beta = spec.search_size, spec.exemplar_size, spec.beta
     rng = np.random.default_rng(seed)
-    ex_feeds: list[dict[str, np.ndarray]] = []
-    tr_feeds: list[dict[str, np.ndarray]] = []
 
     def crop(seq: object, i: int, side_scale: float, size: int, shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
         frame = seq.read_frame(i)  # type: ignore[attr-defined]
         x, y, w, h = (float(v) for v in seq.boxes[i])  # type: ignore[attr-defined]
-        side = context_side(w, h, cfg.context_amount) * side_scale
+        side = context_side(w, h, spec.context_amount) * side_scale
         c, _ = crop_square(frame, (x + w / 2 + shift[0] * side, y + h / 2 + shift[1] * side), side, size)
-        return np.ascontiguousarray(c.transpose(2, 0, 1)[None], np.float32)
+        return np.ascontiguousarray(c.transpose(2, 0, 1), np.float32)
 
-    while len(tr_feeds) < count:
+    zs: list[np.ndarray] = []
+    bufs: list[np.ndarray] = []
+    masks: list[np.ndarray] = []
+    xs: list[np.ndarray] = []
+    pos: list[bool] = []
+    while len(xs) < count:
         seq = train[int(rng.integers(0, len(train)))]
         present = np.flatnonzero(~np.asarray(seq.absent))
-        if present.size < 2:
-            continue
         t = int(rng.choice(present[1:]))
-        z = crop(seq, t, 1.0, Z)
-        ex_feeds.append({"z": z})
+        zs.append(crop(seq, t, 1.0, Z))
         negative = rng.random() < 0.3
-        shift = tuple(rng.normal(0, 0.6 if negative else 0.1, 2))
-        x = crop(seq, t, X / Z * float(np.exp(rng.uniform(-0.2, 0.2))), X, (float(shift[0]), float(shift[1])))
-        zs = []
+        pos.append(not negative)
+        sx, sy = (float(v) for v in rng.normal(0, 0.6 if negative else 0.1, 2))
+        xs.append(crop(seq, t, X / Z * float(np.exp(rng.uniform(-0.2, 0.2))), X, (sx, sy)))
+        slots = []
         for k in range(beta):
             f = int(present[max(0, int(np.searchsorted(present, t - 1 - 10 * k)) - 1)])
-            with torch.no_grad():
-                zs.append(model.exemplar(torch.from_numpy(crop(seq, f, 1.0, Z))).numpy())
-        zbuf = np.stack(zs, axis=1).astype(np.float32)
+            slots.append(crop(seq, f, 1.0, Z))
+        bufs.append(np.stack(slots))
         valid = int(rng.integers(1, beta + 1))
-        zmask = np.zeros((1, beta), np.float32)
-        zmask[0, :valid] = 1.0
-        zbuf[:, valid:] = 0.0
-        tr_feeds.append({"x": x, "zbuf": zbuf, "zmask": zmask})
-    return ex_feeds, tr_feeds
+        mask = np.zeros(beta, np.float32)
+        mask[:valid] = 1.0
+        masks.append(mask)
+    return CropSet(np.stack(zs), np.stack(bufs), np.stack(masks), np.stack(xs), np.asarray(pos, bool))
+
+
+# --------------------------------------------------------------------------- running graphs
+
+
+def _session(path: Path) -> ort.InferenceSession:
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.log_severity_level = 3
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
+def buffers(exemplar: Path, crops: CropSet) -> np.ndarray:
+    """[N, β, C, h, w] buffers made by the exemplar graph at `exemplar` (empty slots zero, as the runtime)."""
+    sess = _session(exemplar)
+    n, beta = crops.zmask.shape
+    out: np.ndarray | None = None
+    for i in range(n):
+        for k in range(beta):
+            if crops.zmask[i, k] == 0:
+                continue
+            zf = sess.run(None, {"z": crops.buffer[i, k][None]})[0][0]
+            if out is None:
+                out = np.zeros((n, beta, *zf.shape), np.float32)
+            out[i, k] = zf
+    if out is None:
+        raise QuantizeError("crop set has no valid buffer slot")
+    return out
+
+
+def track_feeds(crops: CropSet, zbuf: np.ndarray) -> list[dict[str, np.ndarray]]:
+    return [{"x": crops.x[i][None], "zbuf": zbuf[i][None], "zmask": crops.zmask[i][None]} for i in range(len(crops))]
+
+
+def run_track(track: Path, feeds: Sequence[dict[str, np.ndarray]]) -> list[list[np.ndarray]]:
+    sess = _session(track)
+    return [sess.run(["obj", "cls", "loc"], f) for f in feeds]
+
+
+@dataclass(frozen=True)
+class OutputError:
+    """How far int8 track outputs are from fp32 ones, averaged over crops; every term is dimensionless.
+
+    On crops around the target: peak_moved, the share whose cls argmax moved (the tracker's box
+    centre), and loc, the mean |Δ| of l/t/r/b at fp32's peak relative to their mean (its size). On all
+    crops: cls, the L1 of the cls map relative to fp32's, and obj, the mean |Δ objectness|.
+    """
+
+    peak_moved: float
+    cls: float
+    loc: float
+    obj: float
+
+    @property
+    def total(self) -> float:
+        return self.peak_moved + self.cls + self.loc + self.obj
+
+    def __str__(self) -> str:
+        return (
+            f"total {self.total:.4f} (peak moved {self.peak_moved:.3f}, cls {self.cls:.4f}, "
+            f"loc {self.loc:.4f}, obj {self.obj:.4f})"
+        )
+
+
+def output_error(
+    ref: Sequence[Sequence[np.ndarray]], got: Sequence[Sequence[np.ndarray]], positive: np.ndarray
+) -> OutputError:
+    """Compare (obj, cls, loc) outputs crop by crop; `positive` marks crops around the target."""
+    moved, cls_e, loc_e, obj_e = [], [], [], []
+    for (obj_f, cls_f, loc_f), (obj_q, cls_q, loc_q), pos in zip(ref, got, positive, strict=True):
+        cls_e.append(float(np.abs(cls_q - cls_f).sum() / max(float(np.abs(cls_f).sum()), 1e-6)))
+        obj_e.append(float(abs(float(obj_q.ravel()[0]) - float(obj_f.ravel()[0]))))
+        if not pos:
+            continue
+        p_f = np.unravel_index(int(np.argmax(cls_f)), cls_f.shape)
+        p_q = np.unravel_index(int(np.argmax(cls_q)), cls_q.shape)
+        moved.append(float(p_f != p_q))
+        at_f, at_q = loc_f[0, :, p_f[2], p_f[3]], loc_q[0, :, p_f[2], p_f[3]]
+        loc_e.append(float(np.abs(at_q - at_f).mean() / max(float(np.abs(at_f).mean()), 1e-6)))
+    if not moved:
+        raise QuantizeError("no crop around the target to measure the peak on")
+    return OutputError(*(float(np.mean(v)) for v in (moved, cls_e, loc_e, obj_e)))
+
+
+# --------------------------------------------------------------------------- quantising
 
 
 class _Feeds:
     """onnxruntime CalibrationDataReader over a list of feeds."""
 
-    def __init__(self, feeds: list[dict[str, np.ndarray]]) -> None:
+    def __init__(self, feeds: Sequence[dict[str, np.ndarray]]) -> None:
         self._it = iter(feeds)
 
     def get_next(self) -> dict[str, np.ndarray] | None:
         return next(self._it, None)
 
 
-def quantize_graph(
-    fp32: Path, out: Path, feeds: list[dict[str, np.ndarray]], keep_float_prefixes: tuple[str, ...] = ()
-) -> None:
-    """Static QDQ int8 of one graph; nodes whose name starts with a prefix in `keep_float_prefixes` stay float."""
-    import onnx
-    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
-    from onnxruntime.quantization.shape_inference import quant_pre_process
+@dataclass
+class GraphQuantizer:
+    """One fp32 graph, pre-processed and calibrated once; `quantize()` then writes int8 variants fast.
 
-    with tempfile.TemporaryDirectory() as tmp:
-        pre = Path(tmp) / "pre.onnx"
-        quant_pre_process(str(fp32), str(pre), skip_symbolic_shape=True)
-        keep = [n.name for n in onnx.load(str(pre)).graph.node if n.name.startswith(keep_float_prefixes)]
+    Calibration (the slow part) runs on the first `quantize()` and its tensor ranges are cached in
+    `work`, so variants that differ only in which nodes stay float share identical ranges.
+    """
+
+    fp32: Path
+    work: Path
+    feeds: Sequence[dict[str, np.ndarray]]
+    recipe: QuantRecipe
+    _pre: Path | None = field(default=None, init=False)
+
+    @property
+    def pre(self) -> Path:
+        if self._pre is None:
+            from onnxruntime.quantization.shape_inference import quant_pre_process
+
+            self.work.mkdir(parents=True, exist_ok=True)
+            self._pre = self.work / f"{self.fp32.stem}.pre.onnx"
+            quant_pre_process(str(self.fp32), str(self._pre), skip_symbolic_shape=True)
+        return self._pre
+
+    def nodes(self) -> list[str]:
+        """Names of the quantisable nodes, in graph order."""
+        import onnx
+
+        return [n.name for n in onnx.load(str(self.pre)).graph.node if n.op_type in QUANTIZED_OPS]
+
+    def quantize(self, out: Path, *, exclude: Sequence[str] = (), only: Sequence[str] = ()) -> Path:
+        """Write an int8 graph to `out`: all quantisable nodes but `exclude`, or just `only` if given."""
+        from onnxruntime.quantization import quantize_static
+
+        cache = self.work / f"{self.fp32.stem}.calib.json"
         quantize_static(
-            str(pre),
+            str(self.pre),
             str(out),
-            _Feeds(feeds),  # type: ignore[arg-type]
-            quant_format=QuantFormat.QDQ,
-            per_channel=True,
-            activation_type=QuantType.QUInt8,
-            weight_type=QuantType.QInt8,
-            op_types_to_quantize=QUANTIZED_OPS,
-            calibrate_method=CalibrationMethod.Percentile,
-            extra_options={"CalibPercentile": 99.99},
-            nodes_to_exclude=keep,
+            _Feeds(self.feeds),  # type: ignore[arg-type]
+            nodes_to_exclude=list(exclude),
+            nodes_to_quantize=list(only),
+            calibration_cache_path=str(cache),
+            **self.recipe.ort_options(),  # type: ignore[arg-type]
         )
+        return out
+
+
+@dataclass(frozen=True)
+class NodeSensitivity:
+    graph: Graph
+    node: str
+    error: OutputError  # track-output error with only this node quantised
+
+
+@dataclass(frozen=True)
+class Int8Plan:
+    """What `plan_int8` found: the ranking, what stays float, and the errors that justify it."""
+
+    ranking: tuple[NodeSensitivity, ...]
+    keep_float: dict[str, tuple[str, ...]]  # graph -> node names kept float
+    error_all_int8: OutputError
+    error_plan: OutputError
+    steps: tuple[tuple[int, float], ...]  # (nodes kept float, total error) along the greedy search
+
+
+class _Pair:
+    """Both graphs of a model with cached fp32 reference outputs on the held-out crops."""
+
+    def __init__(self, exemplar: GraphQuantizer, track: GraphQuantizer, held: CropSet) -> None:
+        self.q = {"exemplar": exemplar, "track": track}
+        self.held = held
+        self.zbuf_fp32 = buffers(exemplar.fp32, held)
+        self.ref = run_track(track.fp32, track_feeds(held, self.zbuf_fp32))
+
+    def error(self, exemplar: Path, track: Path) -> OutputError:
+        zbuf = self.zbuf_fp32 if exemplar == self.q["exemplar"].fp32 else buffers(exemplar, self.held)
+        return output_error(self.ref, run_track(track, track_feeds(self.held, zbuf)), self.held.positive)
+
+
+def sensitivity(pair: _Pair, work: Path, progress: Callable[[str], None] | None = None) -> list[NodeSensitivity]:
+    """Each quantisable node quantised alone; sorted by the track-output error it causes, worst first."""
+    ranking: list[NodeSensitivity] = []
+    ex, tr = pair.q["exemplar"], pair.q["track"]
+    for graph, gq in (("exemplar", ex), ("track", tr)):
+        for node in gq.nodes():
+            out = gq.quantize(work / "one.onnx", only=[node])
+            err = pair.error(out, tr.fp32) if graph == "exemplar" else pair.error(ex.fp32, out)
+            ranking.append(NodeSensitivity(graph, node, err))  # type: ignore[arg-type]
+            if progress:
+                progress(node)
+    ranking.sort(key=lambda s: s.error.total, reverse=True)
+    return ranking
+
+
+def _quantize_both(pair: _Pair, work: Path, keep: Sequence[NodeSensitivity]) -> tuple[Path, Path]:
+    ex = [s.node for s in keep if s.graph == "exemplar"]
+    tr = [s.node for s in keep if s.graph == "track"]
+    return (
+        pair.q["exemplar"].quantize(work / "plan.exemplar.onnx", exclude=ex),
+        pair.q["track"].quantize(work / "plan.track.onnx", exclude=tr),
+    )
+
+
+def choose_exclusions(
+    pair: _Pair, ranking: Sequence[NodeSensitivity], work: Path, budget: float, max_float: int
+) -> tuple[list[NodeSensitivity], list[tuple[int, float]], OutputError]:
+    """Keep the worst nodes float, one more at a time, until the int8 model's error <= `budget` x the
+    all-int8 error (or `max_float` nodes); returns (kept float, the (count, error) steps, final error)."""
+    steps: list[tuple[int, float]] = []
+    first = _quantize_both(pair, work, [])
+    all_int8 = pair.error(*first)
+    steps.append((0, all_int8.total))
+    best = all_int8
+    keep: list[NodeSensitivity] = []
+    for k in range(1, min(max_float, len(ranking)) + 1):
+        if best.total <= budget * all_int8.total:
+            break
+        err = pair.error(*_quantize_both(pair, work, ranking[:k]))
+        steps.append((k, err.total))
+        if err.total < best.total:
+            best, keep = err, list(ranking[:k])
+    return keep, steps, best
+
+
+# --------------------------------------------------------------------------- the export-time procedure
+
+
+def plan_int8(
+    stem: Path,
+    calib_root: Path,
+    work: Path,
+    *,
+    recipe: QuantRecipe,
+    count: int = 64,
+    held_count: int = 96,
+    keep_float: int = 8,
+    progress: bool = True,
+) -> tuple[Int8Plan, Path, Path]:
+    """Measure every node's sensitivity on the fp32 graphs at `stem`, keep the worst `keep_float`
+    float, and write the int8 graphs into `work`; returns (plan, exemplar path, track path)."""
+    import onnx
+    from tqdm import tqdm
+
+    from tracker.model_io import METADATA_KEY
+
+    ex, tr = model_paths(stem)
+    meta = {p.key: p.value for p in onnx.load(str(tr)).metadata_props}
+    if METADATA_KEY not in meta:
+        raise QuantizeError(f"{tr}: no metadata_props[{METADATA_KEY!r}]; export the fp32 graphs first")
+    spec = ModelSpec.from_json(meta[METADATA_KEY])
+    if spec.head != "map":
+        raise QuantizeError(f"{tr}: sensitivity needs the map head (obj, cls, loc), this is {spec.head!r}")
+    calib = calibration_crops(spec, calib_root, count, seed=0)
+    held = calibration_crops(spec, calib_root, held_count, seed=1)
+    exq = GraphQuantizer(ex, work, [{"z": z[None]} for z in calib.z], recipe)
+    trq = GraphQuantizer(tr, work, track_feeds(calib, buffers(ex, calib)), recipe)
+    pair = _Pair(exq, trq, held)
+    total = len(exq.nodes()) + len(trq.nodes())
+    with tqdm(total=total, desc="int8 sensitivity", unit="node", disable=not progress, leave=False) as bar:
+        ranking = sensitivity(pair, work, progress=lambda _node: bar.update(1))
+    all_int8 = pair.error(*_quantize_both(pair, work, []))
+    keep = ranking[:keep_float]
+    q_ex, q_tr = _quantize_both(pair, work, keep)
+    planned = pair.error(q_ex, q_tr)
+    log.info("int8: all nodes %s; %d kept float %s", all_int8, len(keep), planned)
+    plan = Int8Plan(
+        ranking=tuple(ranking),
+        keep_float={g: tuple(s.node for s in keep if s.graph == g) for g in ("exemplar", "track")},
+        error_all_int8=all_int8,
+        error_plan=planned,
+        steps=((0, all_int8.total), (len(keep), planned.total)),
+    )
+    return plan, q_ex, q_tr
 
 
 def quantize_model(
-    model: Bobby2Pi | Bobby2Paper, stem: Path, calib_root: Path, spec: ModelSpec, count: int = 64
+    model: Bobby2Pi | Bobby2Paper | None,
+    stem: Path,
+    calib_root: Path,
+    spec: ModelSpec,
+    count: int = 64,
+    *,
+    recipe: QuantRecipe | None = None,
+    keep_float: int = KEEP_FLOAT,
+    held_count: int = HELD_OUT_CROPS,
+    progress: bool = True,
 ) -> tuple[Path, Path]:
-    """Quantise the fp32 graphs at `stem` into `<stem>-int8.*.onnx` with the spec marked quantized."""
+    """Quantise the fp32 graphs at `stem` into `<stem>-int8.*.onnx` (see the module docstring).
+
+    `model` is not needed (crops and buffers come from the fp32 ONNX graphs); it stays in the
+    signature the export CLI calls. The int8 spec says what was kept float and the measured errors.
+    """
     from tracker.training.export import write_metadata
 
-    ex_fp32, tr_fp32 = model_paths(stem)
+    del model
+    if spec.head != "map":
+        raise QuantizeError(f"{stem}: int8 is measured on the map head's outputs; head {spec.head!r} is not supported")
+    recipe = recipe or DEFAULT_RECIPE
     ex_q, tr_q = model_paths(int8_stem(stem))
-    ex_feeds, tr_feeds = calibration_crops(model, calib_root, count)
-    quantize_graph(ex_fp32, ex_q, ex_feeds)
-    quantize_graph(tr_fp32, tr_q, tr_feeds, keep_float_prefixes=TRACK_FLOAT_PREFIXES)
+    with tempfile.TemporaryDirectory(prefix="tu3-int8-") as tmp:
+        plan, q_ex, q_tr = plan_int8(
+            stem, calib_root, Path(tmp), recipe=recipe, count=count, held_count=held_count,
+            keep_float=keep_float, progress=progress,
+        )
+        ex_q.write_bytes(q_ex.read_bytes())
+        tr_q.write_bytes(q_tr.read_bytes())
     qspec = replace(
         spec,
         quantized=True,
         extra={
             **spec.extra,
-            "calibration": f"{count} real crops from training clips of {calib_root}, percentile 99.99",
-            "int8_scope": "exemplar graph whole; track graph all but the backbone",
+            "int8_recipe": f"static QDQ, {recipe.describe()}, Conv/MatMul/Gemm only",
+            "calibration": f"{count} real crops from training clips of {calib_root}",
+            "int8_keep_float": {g: list(nodes) for g, nodes in plan.keep_float.items()},
+            "int8_keep_float_rule": (
+                f"the {keep_float} nodes whose lone quantisation moved the track outputs most, measured on "
+                f"{held_count} held-out training-clip crops"
+            ),
+            "int8_error_all_nodes": plan.error_all_int8.total,
+            "int8_error": plan.error_plan.total,
         },
     )
     write_metadata(ex_q, qspec)
