@@ -80,6 +80,9 @@ class Bobby2Params:
     pinned first exemplar of at least this fraction of the bar calibrated from the tracker's own
     history (see `relock_quantile`); None = no appearance check. Costs one exemplar-graph run per
     candidate frame, nothing while tracking (refreshed exemplars are computed anyway)."""
+    relock_buffer_views: bool = True
+    """Compare the candidate with every buffered exemplar (its best match counts), not slot 0 alone:
+    a target that changed while unseen still looks like its newest views."""
     relock_quantile: float = 0.1
     """The calibrated bar is this quantile of the similarities seen between slot 0 and the
     confidently tracked target (jittered init crops, then every buffer refresh)."""

@@ -527,7 +527,7 @@ class Bobby2Tracker:
             verdict = self.gate.check(
                 (cx, cy),
                 self._lost,
-                lambda: _cosine(self.exemplar_features(frame, cand), self.buffer.zbuf[0, 0]),
+                lambda: self._similarity(self.exemplar_features(frame, cand)),
                 coarse=widened,
                 dip=self._lost <= p.redetect_patience and not confirming,
             )
@@ -569,6 +569,15 @@ class Bobby2Tracker:
         }
         box = self._clipped(shown, W, H) if shown is not None else self._reported_box(W, H)
         return TrackResult(box, obj, present)
+
+    def _similarity(self, zf: np.ndarray) -> float:
+        """How much a candidate looks like the target: its best cosine over the buffered exemplars
+        (slot 0 and the refreshed views of the confidently tracked target)."""
+        if self.params.relock_buffer_views:
+            slots = [k for k in range(self.buffer.beta) if self.buffer.zmask[0, k] > 0]
+        else:
+            slots = [0]
+        return max(_cosine(zf, self.buffer.zbuf[0, k]) for k in slots)
 
     def _accept(
         self, prop: Proposal, center: tuple[float, float], scale: float, W: int, H: int, relocking: bool, widened: bool
