@@ -1,0 +1,245 @@
+"""The BOBBY2 re-lock gate: a lost target is re-locked only where it could be, when it looks like the
+target, and after agreeing detections (tracker.bobby2.runtime.RelockGate).
+
+Three layers: the gate's logic on small numbers; the gate inside the runtime on the toy models of
+test_bobby2_runtime (exact geometry, so positions and frame counts are exact); and real footage with
+the shipped model, where a cut to another clip shows a real look-alike (a red traffic cone for a red
+car; another car on the same kind of road), which the runtime without the gate locks onto.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from conftest import shared_path
+from test_bobby2_runtime import box_of, iou, scene, write_toy_model
+
+from tracker.base import TrackerUnavailable
+from tracker.bobby2 import Bobby2Params, Bobby2ParamsError, Bobby2Tracker, ExemplarBuffer, build_bobby2
+from tracker.bobby2.runtime import RelockGate
+
+NO_GATE: dict[str, Any] = {"relock_motion_base": None, "relock_confirm": 1, "relock_appearance": None}
+
+
+def gate(**kw: Any) -> RelockGate:
+    g = RelockGate(Bobby2Params(**kw))
+    g.lose((100.0, 100.0), (20.0, 40.0))  # longest side 40 px: the unit of the motion reach
+    return g
+
+
+def never() -> float:
+    raise AssertionError("the similarity must not be computed here")
+
+
+# ------------------------------------------------------------------ gate logic on numbers
+def test_confirmation_needs_k_agreeing_detections():
+    g = gate(relock_confirm=3, relock_motion_base=None, relock_appearance=None)
+    assert g.check((100, 100), 20, never).reason == "confirming 1/3"
+    assert g.check((110, 95), 21, never).pending  # 11 px apart: within 1 size (40 px), agrees
+    v = g.check((105, 100), 22, never)
+    assert v.accept and not v.pending and g.candidate is None
+    # A detection elsewhere restarts the count; so does a frame without one.
+    assert g.check((100, 100), 30, never).reason == "confirming 1/3"
+    assert g.check((200, 100), 31, never).reason == "confirming 1/3"  # 100 px > 40 px: a new candidate
+    assert g.candidate == (200.0, 100.0)
+    g.miss()
+    assert g.candidate is None
+    assert g.check((200, 100), 32, never).reason == "confirming 1/3"
+
+
+def test_motion_reach_grows_with_lost_frames():
+    g = gate(relock_confirm=1, relock_motion_base=1.0, relock_motion_growth=0.05, relock_appearance=None)
+    assert g.reach(0) == pytest.approx(40.0) and g.reach(20) == pytest.approx(80.0)
+    far = (160.0, 100.0)  # 60 px from the last position: reachable after (60 / 40 - 1) / 0.05 = 10 frames
+    for lost in range(10):
+        v = g.check(far, lost, never)  # refused before any similarity is computed
+        assert not v.accept and not v.pending and "implausible" in v.reason
+    assert g.check(far, 10, never).accept
+    assert not gate(relock_motion_base=1.0).window_reachable((400.0, 100.0), 100.0, 0)  # 250 px off
+    assert gate(relock_motion_base=1.0).window_reachable((180.0, 100.0), 100.0, 0)  # its edge is 30 px off
+    assert gate(relock_motion_base=None).reach(0) == float("inf")
+
+
+def test_appearance_bar_is_calibrated_from_the_trackers_history():
+    g = gate(relock_confirm=1, relock_motion_base=None, relock_appearance=0.8, relock_quantile=0.1)
+    assert g.bar is None  # nothing calibrated it: no check (never a made-up constant)
+    assert g.check((100, 100), 20, never).accept
+    history = [0.9, 0.88, 0.86, 0.84, 0.82, 0.8, 0.78, 0.76, 0.74, 0.5]
+    for s in history:
+        g.calibrate(s)
+    bar = 0.8 * float(np.quantile(history, 0.1))
+    assert g.bar == pytest.approx(bar) and g.samples == len(history)
+    v = g.check((100, 100), 20, lambda: bar - 0.01)
+    assert not v.accept and "appearance" in v.reason
+    assert g.check((100, 100), 20, lambda: bar + 0.01).accept
+    # The bar follows the model's own scale: features half as similar give a bar half as high.
+    h = gate(relock_appearance=0.8, relock_quantile=0.1)
+    for s in history:
+        h.calibrate(s / 2)
+    assert h.bar == pytest.approx(bar / 2)
+    h.calibrate(float("nan"))  # a broken sample does not poison the bar
+    assert h.samples == len(history)
+
+
+def test_coarse_sighting_only_says_where_to_look_and_a_dip_relocks_at_once():
+    g = gate(relock_confirm=2, relock_motion_base=1.0, relock_appearance=0.8)
+    g.calibrate(0.9)
+    v = g.check((120, 100), 15, never, coarse=True)  # wide window: no appearance, no count
+    assert v.pending and g.candidate == (120.0, 100.0)
+    assert g.check((118, 100), 16, lambda: 0.95).reason == "confirming 1/2"
+    assert g.check((119, 101), 17, lambda: 0.95).accept
+    # A dip (lost within the patience, normal window): motion only, then at once.
+    assert g.check((110, 100), 3, never, dip=True).accept
+    assert "implausible" in g.check((300, 100), 3, never, dip=True).reason
+
+
+def test_gate_params_are_validated():
+    for bad in ({"relock_confirm": 0}, {"relock_agree": 0.0}, {"relock_motion_base": 0.0},
+                {"relock_motion_growth": -0.1}, {"relock_appearance": 1.5}, {"relock_quantile": -0.1},
+                {"relock_history": 0}):
+        name = next(iter(bad))
+        with pytest.raises(Bobby2ParamsError, match=name):
+            Bobby2Params(**bad)
+
+
+def test_restart_cadence_postpones_the_next_refresh():
+    b = ExemplarBuffer(4, (2, 1, 1), xi=3)
+    b.reset(np.ones((2, 1, 1), np.float32))
+    for _ in range(3):
+        b.tick()
+    assert b.refresh_due()
+    b.restart_cadence()
+    assert not b.refresh_due() and b.refresh_count == 0 and b.filled == 1
+
+
+# ------------------------------------------------------------------ the gate in the runtime (toy models)
+@pytest.fixture(scope="module")
+def toy_stem(tmp_path_factory) -> Path:
+    return write_toy_model(tmp_path_factory.mktemp("toy_relock"), "map")
+
+
+def toy(stem: Path, **kw: Any) -> Bobby2Tracker:
+    return Bobby2Tracker(Bobby2Params(model=stem, **kw))
+
+
+def lose_target(t: Bobby2Tracker, c: tuple[float, float], frames: int) -> None:
+    t.init(scene(c), box_of(c))
+    for _ in range(3):
+        assert t.update(scene(c)).present
+    for _ in range(frames):
+        assert not t.update(scene(None)).present
+
+
+def test_a_far_twin_is_refused_and_the_real_target_relocked(toy_stem):
+    """Lost at (200, 240); an identical twin at (560, 240), 9 target sizes away, is refused while the
+    plausible disc (1 + 0.05 * lost frames sizes) is smaller; the target coming back near its last
+    place is re-locked after three agreeing detections."""
+    t = toy(toy_stem, redetect_patience=0)
+    c = (200.0, 240.0)
+    lose_target(t, c, 2)
+    twin = (560.0, 240.0)
+    for _ in range(30):  # reach after 32 lost frames: 40 * 2.6 = 104 px < 360 px
+        r = t.update(scene(twin))
+        assert not r.present and t.gate.candidate is None
+    back = (230.0, 240.0)
+    states = [t.update(scene(back)).present for _ in range(8)]
+    assert True in states, "the real target was never re-locked"
+    # The scan reaches it (a frame or two), one coarse sighting, then 3 agreeing detections.
+    assert 3 <= states.index(True) <= 6, states
+    assert all(states[states.index(True):])
+    r = t.update(scene(back))
+    assert iou(r.box, box_of(back)) > 0.7
+
+
+def test_present_stays_false_until_confirmed_and_the_candidate_is_shown(toy_stem):
+    t = toy(toy_stem, redetect_patience=0, relock_confirm=3)
+    c = (320.0, 240.0)
+    lose_target(t, c, 3)
+    results = [t.update(scene(c)) for _ in range(6)]
+    first = [r.present for r in results].index(True)
+    assert first == 3  # a widened window's sighting, then 3 agreeing close looks
+    assert not any(r.present for r in results[:first])
+    assert iou(results[first - 1].box, box_of(c)) > 0.5  # a pending candidate is shown (absent) where it is
+    # With relock_confirm=1 the first close look re-locks (the widened window's sighting is one frame
+    # earlier): the gate's count is the only difference.
+    t1 = toy(toy_stem, redetect_patience=0, relock_confirm=1)
+    lose_target(t1, c, 3)
+    assert [t1.update(scene(c)).present for _ in range(3)] == [False, True, True]
+
+
+def test_gate_off_relocks_on_the_twin(toy_stem):
+    """The same far twin with the gate switched off is re-locked: the refusal above is the gate's."""
+    t = toy(toy_stem, redetect_patience=0, **NO_GATE)
+    lose_target(t, (200.0, 240.0), 2)
+    assert any(t.update(scene((560.0, 240.0))).present for _ in range(30))
+
+
+# ------------------------------------------------------------------ real footage, shipped model
+def shipped(**kw: Any) -> Bobby2Tracker:
+    try:
+        return build_bobby2("bobby2", threads=1, params=dataclasses.replace(Bobby2Params(), **kw))
+    except TrackerUnavailable as exc:
+        pytest.skip(f"shipped model not there yet: {exc}")
+
+
+def cut_run(tracker: Bobby2Tracker, target: str, other: str, cut: range, back: int) -> tuple[list[bool], list[float], int | None]:
+    """Track `target` 40 frames, show `other` (resized) for `cut`, then `target` from frame `back`.
+
+    Returns (present on each cut frame, IoU with the other clip's annotated object on each cut
+    frame, frames after the return until the target was re-locked with IoU > 0.5 or None)."""
+    from tracker.datasets import open_dataset
+
+    a, b = open_dataset(shared_path("data", "sot"), [target, other])
+    first = a.read_frame(0)
+    size = (first.shape[1], first.shape[0])
+    tracker.init(first, tuple(a.boxes[0]))
+    for i in range(1, 40):
+        assert tracker.update(a.read_frame(i)).present
+    present, on_other = [], []
+    for j in cut:
+        r = tracker.update(cv2.resize(b.read_frame(j), size))
+        present.append(r.present)
+        on_other.append(iou(r.box, b.boxes[j]) if r.present else 0.0)
+    for k, i in enumerate(range(back, back + 30)):
+        r = tracker.update(a.read_frame(i))
+        if r.present and iou(r.box, a.boxes[i]) > 0.5:
+            return present, on_other, k
+    return present, on_other, None
+
+
+@pytest.mark.shared
+def test_a_red_traffic_cone_is_not_taken_for_the_red_car():
+    """car16_2's red car, then 60 frames of car16_1 (the same kind of road, no red car, red cones),
+    then car16_2 again. Without the gate the tracker re-locks on a red cone near the bottom of the
+    frame (measured: 37 of 60 frames present; appearance alone does not refuse it either: the
+    features of a red cone are as close to the red car's as the car's own later views). The cone is
+    about 170 px from where the car was lost: the motion check refuses it."""
+    present, _, found = cut_run(shipped(**NO_GATE), "car16_2", "car16_1", range(0, 60), 100)
+    if sum(present) < 10:
+        pytest.skip("this model no longer takes the cone for the car: the case shows nothing about the gate")
+    present, _, found = cut_run(shipped(), "car16_2", "car16_1", range(0, 60), 100)
+    assert sum(present) == 0, present
+    assert found is not None and found <= 10, found  # re-found promptly when it comes back
+
+
+@pytest.mark.shared
+def test_another_car_on_the_same_road_is_refused_by_its_appearance():
+    """car16_1's white car, then 30 frames of car16_2 where its red car drives about 70 px (4 car
+    lengths) from the white car's last place, then car16_1 again. Without the gate the tracker
+    re-locks on the red car (measured: 13 of 30 frames, IoU ~0.4 with it); with only the appearance
+    check on (no motion check, no confirmation) the red car is refused: the bar calibrated from
+    the white car's own history is above the red car's similarity."""
+    _, on_red, _ = cut_run(shipped(**NO_GATE), "car16_1", "car16_2", range(200, 230), 45)
+    if sum(v > 0.3 for v in on_red) < 5:
+        pytest.skip("this model no longer takes the red car for the white one: the case shows nothing")
+    appearance_only = {"relock_motion_base": None, "relock_confirm": 1}
+    present, _, _ = cut_run(shipped(**appearance_only), "car16_1", "car16_2", range(200, 230), 45)
+    assert sum(present) == 0, present
+    present, _, found = cut_run(shipped(), "car16_1", "car16_2", range(200, 230), 45)
+    assert sum(present) == 0, present
+    assert found is not None and found <= 10, found
