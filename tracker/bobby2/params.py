@@ -77,9 +77,12 @@ class Bobby2Params:
     person (1.3 m/s for 1.75 m); it is per frame because the tracker sees frames, not clocks."""
     relock_appearance: float | None = 0.85
     """Appearance check: the candidate's exemplar features must have a cosine similarity with the
-    pinned first exemplar of at least this fraction of the bar calibrated from the tracker's own
+    target's buffered views of at least this fraction of the bar calibrated from the tracker's own
     history (see `relock_quantile`); None = no appearance check. Costs one exemplar-graph run per
-    candidate frame, nothing while tracking (refreshed exemplars are computed anyway)."""
+    close look at a candidate, nothing while tracking (refreshed exemplars are computed anyway) and
+    four runs at init (jittered init crops seed the calibration). Measured on real footage: it
+    refuses another car on the same road (car16_1's white car vs car16_2's red one), not a red cone
+    for a red car, nor a twin (the follow flight's look-alike scores 0.67-0.69, the target 0.54-0.78)."""
     relock_buffer_views: bool = True
     """Compare the candidate with every buffered exemplar (its best match counts), not slot 0 alone:
     a target that changed while unseen still looks like its newest views."""

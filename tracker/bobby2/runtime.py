@@ -10,10 +10,11 @@ When objectness falls below the presence threshold the target is reported absent
 After `redetect_patience` lost frames the search crop widens by `redetect_growth` per lost frame, up
 to the square that covers the whole frame, or, when the target would shrink below
 `redetect_min_target_px` in such a crop, up to that size and then scanning the frame one window
-position per frame (only positions the target could have reached). A detection above the (re-lock)
-threshold is only a candidate: `RelockGate` re-locks when it lies where the target could have gone,
-looks like the pinned first exemplar (a bar calibrated from the tracker's own history) and was
-seen on `relock_confirm` consecutive frames in one place; until then the target stays absent.
+position per frame; the window never grows past, and the scan never visits, places the target cannot
+have reached yet. A detection above the (re-lock) threshold is only a candidate: `RelockGate`
+re-locks when it lies where the target could have gone, looks like the target's buffered views (a
+bar calibrated from the tracker's own history) and was seen on `relock_confirm` consecutive frames
+in one place; until then the target is reported absent (with the candidate's box).
 
 This module imports onnxruntime, numpy and OpenCV only: never torch.
 """
@@ -117,11 +118,15 @@ class RelockGate:
     Objectness cannot tell the target from a twin, so three independent checks run, cheapest first:
     1. motion: the candidate must lie within (base + growth * lost frames) target sizes of the last
        tracked centre (the target cannot have got further yet);
-    2. appearance: cosine similarity of its exemplar features with the pinned first exemplar must
-       reach `relock_appearance` x a bar calibrated from the similarities seen between slot 0 and the
-       confidently tracked target (what the buffer holds is opaque model features, so the scale of
-       the bar comes from the model itself, never from a constant);
+    2. appearance: the cosine similarity of its exemplar features with the buffered views of the
+       target (slot 0, the operator's, and the refreshed ones; the best counts) must reach
+       `relock_appearance` x the `relock_quantile` of the similarities seen between slot 0 and the
+       confidently tracked target (jittered init crops, then every refresh). What the buffer holds
+       is opaque model features, so the bar's scale comes from the model itself, never a constant;
     3. confirmation: `relock_confirm` consecutive agreeing detections.
+    A sighting in a widened or scanning window is coarse: it is only checked for motion and tells
+    the next frame where to look closely. A dip (lost no longer than the re-detection patience,
+    searched in the normal window) needs only the motion check, as before the gate.
     Pure logic on numbers (the tracker supplies similarities), so it is unit-tested on its own.
     """
 
@@ -228,7 +233,7 @@ class RelockGate:
             sim = similarity()
             if not sim >= bar:
                 self.miss()
-                return GateVerdict(False, False, f"appearance: similarity {sim:.3f} to the first exemplar "
+                return GateVerdict(False, False, f"appearance: similarity {sim:.3f} to the target's views "
                                    f"< bar {bar:.3f} ({len(self._sims)} samples)")
         last = self._candidate
         if self._streak > 0 and last is not None and math.hypot(center[0] - last[0], center[1] - last[1]) <= p.relock_agree * self._size:
