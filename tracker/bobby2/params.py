@@ -85,7 +85,10 @@ class Bobby2Params:
     for a red car, nor a twin (the follow flight's look-alike scores 0.67-0.69, the target 0.54-0.78)."""
     relock_buffer_views: bool = True
     """Compare the candidate with every buffered exemplar (its best match counts), not slot 0 alone:
-    a target that changed while unseen still looks like its newest views."""
+    a target that changed while unseen still looks like its newest views. Measured on car16_1 cut
+    to 30 frames of car16_2 and back: against slot 0 alone the returning white car scored 0.54-0.66
+    under a bar of 0.67 and was not re-found within 30 frames; against the buffer it was re-found
+    in 3 (the red car of car16_2 is refused either way). The bar stays calibrated on slot 0."""
     relock_quantile: float = 0.1
     """The calibrated bar is this quantile of the similarities seen between slot 0 and the
     confidently tracked target (jittered init crops, then every buffer refresh)."""
