@@ -23,6 +23,7 @@ from tracker.training.export import export_fp32
 from tracker.training.models import Bobby2Pi, ModelConfig
 from tracker.training.quantize import (
     DEFAULT_RECIPE,
+    KEEP_FLOAT_NODES,
     GraphQuantizer,
     QuantizeError,
     buffers,
@@ -36,7 +37,7 @@ from tracker.training.quantize import (
 )
 
 torch.set_num_threads(1)
-CALIB, HELD, KEEP = 8, 16, 4
+CALIB, HELD, KEEP = 8, 24, 4
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +100,7 @@ def test_quantized_graphs_keep_the_contract_and_run_in_the_runtime(
     small_model: tuple[Path, ModelSpec], sot_dir: Path
 ) -> None:
     stem, spec = small_model
-    q_ex, q_tr = quantize_model(None, stem, sot_dir, spec, CALIB, held_count=HELD, keep_float=KEEP, progress=False)
+    q_ex, q_tr = quantize_model(None, stem, sot_dir, spec, CALIB, held_count=HELD, progress=False)  # as export runs it
     assert (q_ex, q_tr) == model_paths(int8_stem(stem))
     for fp32, q in zip(model_paths(stem), (q_ex, q_tr), strict=True):
         f, g = onnx.load(str(fp32)).graph, onnx.load(str(q)).graph
@@ -111,7 +112,7 @@ def test_quantized_graphs_keep_the_contract_and_run_in_the_runtime(
         assert meta["quantized"] is True
         assert ModelSpec.from_json(json.dumps({**meta, "quantized": False, "extra": spec.extra})) == spec
         kept = meta["extra"]["int8_keep_float"]
-        assert sum(len(v) for v in kept.values()) == KEEP
+        assert {g: tuple(v) for g, v in kept.items()} == KEEP_FLOAT_NODES
         assert set(kept["track" if q == q_tr else "exemplar"]) == _float_weight_nodes(q)
         assert meta["extra"]["int8_error"] < meta["extra"]["int8_error_all_nodes"]
     # the runtime loads it and tracks a real clip's target near its ground truth

@@ -56,6 +56,8 @@ class QuantRecipe:
     """One weight scale per output channel (depthwise convs need it)."""
     activations: Literal["uint8", "int8"] = "uint8"
     symmetric_activations: bool = False
+    op_types: tuple[str, ...] = QUANTIZED_OPS
+    """Operator types given QDQ pairs; more types keep more of the graph in int8 between convs."""
 
     def describe(self) -> str:
         how = f"percentile {self.percentile}" if self.method == "percentile" else self.method
@@ -81,7 +83,7 @@ class QuantRecipe:
             "per_channel": self.per_channel,
             "activation_type": QuantType.QUInt8 if self.activations == "uint8" else QuantType.QInt8,
             "weight_type": QuantType.QInt8,
-            "op_types_to_quantize": list(QUANTIZED_OPS),
+            "op_types_to_quantize": list(self.op_types),
             "calibrate_method": method,
             "extra_options": extra,
         }
@@ -93,6 +95,20 @@ DEFAULT_RECIPE = QuantRecipe(percentile=99.999)
 KEEP_FLOAT = 8
 #: Held-out crops the sensitivity is measured on (training clips, another seed than calibration).
 HELD_OUT_CROPS = 96
+_BB = "/backbone/features/features."
+#: What `export --int8` keeps float: the KEEP_FLOAT worst nodes of `plan_int8` (DEFAULT_RECIPE, 64
+#: calibration + 96 held-out crops) on runs/pi191 (see the module docstring for the measurement).
+KEEP_FLOAT_NODES: dict[str, tuple[str, ...]] = {
+    "exemplar": (f"{_BB}0/features.0.0/Conv", f"{_BB}1/conv/conv.0/Conv"),
+    "track": (
+        f"{_BB}0/features.0.0/Conv",
+        f"{_BB}1/conv/conv.0/Conv",
+        f"{_BB}5/conv/conv.0/Conv",
+        f"{_BB}7/conv/conv.3/Conv",
+        f"{_BB}2/conv/conv.0/Conv",
+        f"{_BB}5/conv/conv.3/Conv",
+    ),
+}
 
 
 # --------------------------------------------------------------------------- crops
@@ -204,23 +220,24 @@ def run_track(track: Path, feeds: Sequence[dict[str, np.ndarray]]) -> list[list[
 class OutputError:
     """How far int8 track outputs are from fp32 ones, averaged over crops; every term is dimensionless.
 
-    On crops around the target: peak_moved, the share whose cls argmax moved (the tracker's box
-    centre), and loc, the mean |Δ| of l/t/r/b at fp32's peak relative to their mean (its size). On all
+    On crops around the target: peak, how much fp32 score is lost where int8 puts the cls peak
+    (1 - cls_fp32[argmax cls_int8] / max cls_fp32: 0 when the peak stays or moves to an equally good
+    cell, up to 1 when it jumps to background; the tracker's box centre), and loc, the mean |Δ| of l/t/r/b at fp32's peak relative to their mean (its size). On all
     crops: cls, the L1 of the cls map relative to fp32's, and obj, the mean |Δ objectness|.
     """
 
-    peak_moved: float
+    peak: float
     cls: float
     loc: float
     obj: float
 
     @property
     def total(self) -> float:
-        return self.peak_moved + self.cls + self.loc + self.obj
+        return self.peak + self.cls + self.loc + self.obj
 
     def __str__(self) -> str:
         return (
-            f"total {self.total:.4f} (peak moved {self.peak_moved:.3f}, cls {self.cls:.4f}, "
+            f"total {self.total:.4f} (peak {self.peak:.4f}, cls {self.cls:.4f}, "
             f"loc {self.loc:.4f}, obj {self.obj:.4f})"
         )
 
@@ -229,7 +246,7 @@ def output_error(
     ref: Sequence[Sequence[np.ndarray]], got: Sequence[Sequence[np.ndarray]], positive: np.ndarray
 ) -> OutputError:
     """Compare (obj, cls, loc) outputs crop by crop; `positive` marks crops around the target."""
-    moved, cls_e, loc_e, obj_e = [], [], [], []
+    peak_e, cls_e, loc_e, obj_e = [], [], [], []
     for (obj_f, cls_f, loc_f), (obj_q, cls_q, loc_q), pos in zip(ref, got, positive, strict=True):
         cls_e.append(float(np.abs(cls_q - cls_f).sum() / max(float(np.abs(cls_f).sum()), 1e-6)))
         obj_e.append(float(abs(float(obj_q.ravel()[0]) - float(obj_f.ravel()[0]))))
@@ -237,12 +254,12 @@ def output_error(
             continue
         p_f = np.unravel_index(int(np.argmax(cls_f)), cls_f.shape)
         p_q = np.unravel_index(int(np.argmax(cls_q)), cls_q.shape)
-        moved.append(float(p_f != p_q))
+        peak_e.append(float(1.0 - cls_f[p_q] / max(float(cls_f[p_f]), 1e-6)))
         at_f, at_q = loc_f[0, :, p_f[2], p_f[3]], loc_q[0, :, p_f[2], p_f[3]]
         loc_e.append(float(np.abs(at_q - at_f).mean() / max(float(np.abs(at_f).mean()), 1e-6)))
-    if not moved:
+    if not peak_e:
         raise QuantizeError("no crop around the target to measure the peak on")
-    return OutputError(*(float(np.mean(v)) for v in (moved, cls_e, loc_e, obj_e)))
+    return OutputError(*(float(np.mean(v)) for v in (peak_e, cls_e, loc_e, obj_e)))
 
 
 # --------------------------------------------------------------------------- quantising
@@ -320,7 +337,6 @@ class Int8Plan:
     keep_float: dict[str, tuple[str, ...]]  # graph -> node names kept float
     error_all_int8: OutputError
     error_plan: OutputError
-    steps: tuple[tuple[int, float], ...]  # (nodes kept float, total error) along the greedy search
 
 
 class _Pair:
@@ -352,37 +368,48 @@ def sensitivity(pair: _Pair, work: Path, progress: Callable[[str], None] | None 
     return ranking
 
 
-def _quantize_both(pair: _Pair, work: Path, keep: Sequence[NodeSensitivity]) -> tuple[Path, Path]:
-    ex = [s.node for s in keep if s.graph == "exemplar"]
-    tr = [s.node for s in keep if s.graph == "track"]
+def _quantize_both(pair: _Pair, work: Path, keep: dict[str, tuple[str, ...]]) -> tuple[Path, Path]:
     return (
-        pair.q["exemplar"].quantize(work / "plan.exemplar.onnx", exclude=ex),
-        pair.q["track"].quantize(work / "plan.track.onnx", exclude=tr),
+        pair.q["exemplar"].quantize(work / "plan.exemplar.onnx", exclude=keep.get("exemplar", ())),
+        pair.q["track"].quantize(work / "plan.track.onnx", exclude=keep.get("track", ())),
     )
 
 
-def choose_exclusions(
-    pair: _Pair, ranking: Sequence[NodeSensitivity], work: Path, budget: float, max_float: int
-) -> tuple[list[NodeSensitivity], list[tuple[int, float]], OutputError]:
-    """Keep the worst nodes float, one more at a time, until the int8 model's error <= `budget` x the
-    all-int8 error (or `max_float` nodes); returns (kept float, the (count, error) steps, final error)."""
-    steps: list[tuple[int, float]] = []
-    first = _quantize_both(pair, work, [])
-    all_int8 = pair.error(*first)
-    steps.append((0, all_int8.total))
-    best = all_int8
-    keep: list[NodeSensitivity] = []
-    for k in range(1, min(max_float, len(ranking)) + 1):
-        if best.total <= budget * all_int8.total:
-            break
-        err = pair.error(*_quantize_both(pair, work, ranking[:k]))
-        steps.append((k, err.total))
-        if err.total < best.total:
-            best, keep = err, list(ranking[:k])
-    return keep, steps, best
-
-
 # --------------------------------------------------------------------------- the export-time procedure
+
+
+def _read_spec(path: Path) -> ModelSpec:
+    import onnx
+
+    from tracker.model_io import METADATA_KEY
+
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    if METADATA_KEY not in meta:
+        raise QuantizeError(f"{path}: no metadata_props[{METADATA_KEY!r}]; export the fp32 graphs first")
+    spec = ModelSpec.from_json(meta[METADATA_KEY])
+    if spec.head != "map":
+        raise QuantizeError(f"{path}: int8 is measured on the map head (obj, cls, loc); this head is {spec.head!r}")
+    return spec
+
+
+def _setup(stem: Path, calib_root: Path, work: Path, recipe: QuantRecipe, count: int, held_count: int) -> _Pair:
+    """Calibration crops (seed 0) and held-out crops (seed 1) from training clips, fp32 references."""
+    ex, tr = model_paths(stem)
+    spec = _read_spec(tr)
+    calib = calibration_crops(spec, calib_root, count, seed=0)
+    held = calibration_crops(spec, calib_root, held_count, seed=1)
+    exq = GraphQuantizer(ex, work, [{"z": z[None]} for z in calib.z], recipe)
+    trq = GraphQuantizer(tr, work, track_feeds(calib, buffers(ex, calib)), recipe)
+    return _Pair(exq, trq, held)
+
+
+def _plan(pair: _Pair, work: Path, ranking: Sequence[NodeSensitivity], keep: dict[str, tuple[str, ...]]) -> tuple[Int8Plan, Path, Path]:
+    all_int8 = pair.error(*_quantize_both(pair, work, {"exemplar": (), "track": ()}))
+    q_ex, q_tr = _quantize_both(pair, work, keep)
+    planned = pair.error(q_ex, q_tr)
+    log.info("int8: all nodes %s; %d kept float %s", all_int8, sum(map(len, keep.values())), planned)
+    plan = Int8Plan(tuple(ranking), keep, all_int8, planned)
+    return plan, q_ex, q_tr
 
 
 def plan_int8(
@@ -390,47 +417,23 @@ def plan_int8(
     calib_root: Path,
     work: Path,
     *,
-    recipe: QuantRecipe,
+    recipe: QuantRecipe = DEFAULT_RECIPE,
     count: int = 64,
-    held_count: int = 96,
-    keep_float: int = 8,
+    held_count: int = HELD_OUT_CROPS,
+    keep_float: int = KEEP_FLOAT,
     progress: bool = True,
 ) -> tuple[Int8Plan, Path, Path]:
     """Measure every node's sensitivity on the fp32 graphs at `stem`, keep the worst `keep_float`
     float, and write the int8 graphs into `work`; returns (plan, exemplar path, track path)."""
-    import onnx
     from tqdm import tqdm
 
-    from tracker.model_io import METADATA_KEY
-
-    ex, tr = model_paths(stem)
-    meta = {p.key: p.value for p in onnx.load(str(tr)).metadata_props}
-    if METADATA_KEY not in meta:
-        raise QuantizeError(f"{tr}: no metadata_props[{METADATA_KEY!r}]; export the fp32 graphs first")
-    spec = ModelSpec.from_json(meta[METADATA_KEY])
-    if spec.head != "map":
-        raise QuantizeError(f"{tr}: sensitivity needs the map head (obj, cls, loc), this is {spec.head!r}")
-    calib = calibration_crops(spec, calib_root, count, seed=0)
-    held = calibration_crops(spec, calib_root, held_count, seed=1)
-    exq = GraphQuantizer(ex, work, [{"z": z[None]} for z in calib.z], recipe)
-    trq = GraphQuantizer(tr, work, track_feeds(calib, buffers(ex, calib)), recipe)
-    pair = _Pair(exq, trq, held)
-    total = len(exq.nodes()) + len(trq.nodes())
+    pair = _setup(stem, calib_root, work, recipe, count, held_count)
+    total = len(pair.q["exemplar"].nodes()) + len(pair.q["track"].nodes())
     with tqdm(total=total, desc="int8 sensitivity", unit="node", disable=not progress, leave=False) as bar:
         ranking = sensitivity(pair, work, progress=lambda _node: bar.update(1))
-    all_int8 = pair.error(*_quantize_both(pair, work, []))
-    keep = ranking[:keep_float]
-    q_ex, q_tr = _quantize_both(pair, work, keep)
-    planned = pair.error(q_ex, q_tr)
-    log.info("int8: all nodes %s; %d kept float %s", all_int8, len(keep), planned)
-    plan = Int8Plan(
-        ranking=tuple(ranking),
-        keep_float={g: tuple(s.node for s in keep if s.graph == g) for g in ("exemplar", "track")},
-        error_all_int8=all_int8,
-        error_plan=planned,
-        steps=((0, all_int8.total), (len(keep), planned.total)),
-    )
-    return plan, q_ex, q_tr
+    worst = ranking[:keep_float]
+    keep = {g: tuple(s.node for s in worst if s.graph == g) for g in ("exemplar", "track")}
+    return _plan(pair, work, ranking, keep)
 
 
 def quantize_model(
@@ -440,28 +443,45 @@ def quantize_model(
     spec: ModelSpec,
     count: int = 64,
     *,
-    recipe: QuantRecipe | None = None,
-    keep_float: int = KEEP_FLOAT,
-    held_count: int = HELD_OUT_CROPS,
+    recipe: QuantRecipe = DEFAULT_RECIPE,
+    keep_float: dict[str, tuple[str, ...]] | None = None,
+    measure: int | None = None,
+    held_count: int | None = None,
     progress: bool = True,
 ) -> tuple[Path, Path]:
-    """Quantise the fp32 graphs at `stem` into `<stem>-int8.*.onnx` (see the module docstring).
+    """Quantise the fp32 graphs at `stem` into `<stem>-int8.*.onnx` (what `export --int8` runs).
 
-    `model` is not needed (crops and buffers come from the fp32 ONNX graphs); it stays in the
-    signature the export CLI calls. The int8 spec says what was kept float and the measured errors.
+    Kept float: `keep_float` (default KEEP_FLOAT_NODES, measured), or, with `measure=k`, the k worst
+    nodes by `sensitivity` measured now; if a stored node name is not in the graph (the architecture
+    changed), the list is measured now with k = KEEP_FLOAT. Either way the int8 and all-nodes-int8
+    errors on `held_count` (default `count`) held-out crops go into the spec's `extra`, with what was
+    kept float. `model` is not needed (crops and buffers come from the fp32 ONNX graphs); it stays
+    in the signature the export CLI calls.
     """
     from tracker.training.export import write_metadata
 
     del model
     if spec.head != "map":
         raise QuantizeError(f"{stem}: int8 is measured on the map head's outputs; head {spec.head!r} is not supported")
-    recipe = recipe or DEFAULT_RECIPE
+    held = held_count or count
     ex_q, tr_q = model_paths(int8_stem(stem))
     with tempfile.TemporaryDirectory(prefix="tu3-int8-") as tmp:
-        plan, q_ex, q_tr = plan_int8(
-            stem, calib_root, Path(tmp), recipe=recipe, count=count, held_count=held_count,
-            keep_float=keep_float, progress=progress,
-        )
+        work = Path(tmp)
+        keep = keep_float if keep_float is not None else KEEP_FLOAT_NODES
+        if measure is None:
+            pair = _setup(stem, calib_root, work, recipe, count, held)
+            missing = [n for g, names in keep.items() for n in names if n not in pair.q[g].nodes()]
+            if missing:
+                log.warning("int8: %s not in %s (graph changed); measuring the sensitivity instead", missing, stem)
+                measure = KEEP_FLOAT
+        if measure is None:
+            plan, q_ex, q_tr = _plan(pair, work, (), keep)
+            rule = "stored list KEEP_FLOAT_NODES (tracker/training/quantize.py, how it was measured is there)"
+        else:
+            plan, q_ex, q_tr = plan_int8(
+                stem, calib_root, work, recipe=recipe, count=count, held_count=held, keep_float=measure, progress=progress
+            )
+            rule = f"the {measure} nodes whose lone quantisation moved the track outputs most on {held} held-out crops"
         ex_q.write_bytes(q_ex.read_bytes())
         tr_q.write_bytes(q_tr.read_bytes())
     qspec = replace(
@@ -469,15 +489,13 @@ def quantize_model(
         quantized=True,
         extra={
             **spec.extra,
-            "int8_recipe": f"static QDQ, {recipe.describe()}, Conv/MatMul/Gemm only",
+            "int8_recipe": f"static QDQ, {recipe.describe()}, {'/'.join(recipe.op_types)} only",
             "calibration": f"{count} real crops from training clips of {calib_root}",
             "int8_keep_float": {g: list(nodes) for g, nodes in plan.keep_float.items()},
-            "int8_keep_float_rule": (
-                f"the {keep_float} nodes whose lone quantisation moved the track outputs most, measured on "
-                f"{held_count} held-out training-clip crops"
-            ),
-            "int8_error_all_nodes": plan.error_all_int8.total,
-            "int8_error": plan.error_plan.total,
+            "int8_keep_float_rule": rule,
+            "int8_error_all_nodes": round(plan.error_all_int8.total, 4),
+            "int8_error": round(plan.error_plan.total, 4),
+            "int8_error_crops": f"{held} held-out training-clip crops (OutputError.total)",
         },
     )
     write_metadata(ex_q, qspec)
