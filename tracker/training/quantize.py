@@ -501,3 +501,51 @@ def quantize_model(
     write_metadata(ex_q, qspec)
     write_metadata(tr_q, qspec)
     return ex_q, tr_q
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tracker.training.quantize --stem S --calib DIR``: measure the ranking and the plan for an
+    exported fp32 model, print them, and optionally write them as JSON (how KEEP_FLOAT_NODES is made)."""
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(prog="python -m tracker.training.quantize", description=main.__doc__)
+    parser.add_argument("--stem", type=Path, required=True, help="fp32 model stem (from tu3-follow export)")
+    parser.add_argument("--calib", type=Path, required=True, help="GOT-10k root; only its training clips are read")
+    parser.add_argument("--keep-float", type=int, default=KEEP_FLOAT, help="nodes kept float")
+    parser.add_argument("--count", type=int, default=64, help="calibration crops")
+    parser.add_argument("--held", type=int, default=HELD_OUT_CROPS, help="held-out crops")
+    parser.add_argument("--json", type=Path, default=None, help="write ranking and plan here")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        with tempfile.TemporaryDirectory(prefix="tu3-int8-") as tmp:
+            plan, _, _ = plan_int8(
+                args.stem, args.calib, Path(tmp), count=args.count, held_count=args.held, keep_float=args.keep_float
+            )
+    except QuantizeError as exc:
+        log.error("%s", exc)
+        return 2
+    for i, s in enumerate(plan.ranking[: max(20, args.keep_float)]):
+        print(f"{i:3d} {s.graph:8s} {s.node:60s} {s.error}")
+    print(f"all nodes int8: {plan.error_all_int8}")
+    print(f"{args.keep_float} kept float: {plan.error_plan}")
+    print(json.dumps(plan.keep_float, indent=1))
+    if args.json:
+        rows = [{"graph": s.graph, "node": s.node, **vars(s.error), "total": s.error.total} for s in plan.ranking]
+        args.json.write_text(
+            json.dumps(
+                {
+                    "keep_float": plan.keep_float,
+                    "error_all_int8": vars(plan.error_all_int8),
+                    "error_plan": vars(plan.error_plan),
+                    "ranking": rows,
+                },
+                indent=1,
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
