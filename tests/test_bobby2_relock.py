@@ -53,7 +53,7 @@ def test_confirmation_needs_k_agreeing_detections():
 
 
 def test_motion_reach_grows_with_lost_frames():
-    g = gate(relock_confirm=1, relock_motion_base=1.0, relock_motion_growth=0.05, relock_appearance=None)
+    g = gate(relock_confirm=1, relock_motion_base=1.0, relock_motion_speed=0.75, frame_rate=15.0, relock_appearance=None)
     assert g.reach(0) == pytest.approx(40.0) and g.reach(20) == pytest.approx(80.0)
     far = (160.0, 100.0)  # 60 px from the last position: reachable after (60 / 40 - 1) / 0.05 = 10 frames
     for lost in range(10):
@@ -63,6 +63,9 @@ def test_motion_reach_grows_with_lost_frames():
     assert not gate(relock_motion_base=1.0).window_reachable((400.0, 100.0), 100.0, 0)  # 250 px off
     assert gate(relock_motion_base=1.0).window_reachable((180.0, 100.0), 100.0, 0)  # its edge is 30 px off
     assert gate(relock_motion_base=None).reach(0) == float("inf")
+    # The growth is physical (sizes per second): at 30 fps the same 10 frames cover half the distance.
+    fast = gate(relock_confirm=1, relock_motion_base=1.0, relock_motion_speed=0.75, frame_rate=30.0)
+    assert fast.reach(20) == pytest.approx(g.reach(10))
 
 
 def test_appearance_bar_is_calibrated_from_the_trackers_history():
@@ -100,7 +103,7 @@ def test_coarse_sighting_only_says_where_to_look_and_a_dip_relocks_at_once():
 
 def test_gate_params_are_validated():
     for bad in ({"relock_confirm": 0}, {"relock_agree": 0.0}, {"relock_motion_base": 0.0},
-                {"relock_motion_growth": -0.1}, {"relock_appearance": 1.5}, {"relock_quantile": -0.1},
+                {"relock_motion_speed": -0.1}, {"frame_rate": 0.0}, {"relock_appearance": 1.5}, {"relock_quantile": -0.1},
                 {"relock_history": 0}):
         name = next(iter(bad))
         with pytest.raises(Bobby2ParamsError, match=name):
@@ -137,7 +140,7 @@ def lose_target(t: Bobby2Tracker, c: tuple[float, float], frames: int) -> None:
 
 def test_a_far_twin_is_refused_and_the_real_target_relocked(toy_stem):
     """Lost at (200, 240); an identical twin at (560, 240), 9 target sizes away, is refused while the
-    plausible disc (1 + 0.05 * lost frames sizes) is smaller; the target coming back near its last
+    plausible disc (1 + 0.75 sizes/s at 15 fps) is smaller; the target coming back near its last
     place is re-locked after three agreeing detections."""
     t = toy(toy_stem, redetect_patience=0)
     c = (200.0, 240.0)

@@ -68,13 +68,19 @@ class Bobby2Params:
     """Two detections agree when their centres are within this many target sizes (longest side of the
     belief) of each other."""
     relock_motion_base: float | None = 1.0
-    """Motion plausibility: a candidate must lie within (base + growth * lost frames) target sizes of
-    the last tracked centre; None = no motion check. The base covers the box jitter and the
-    frames the tracker needed to notice the loss."""
-    relock_motion_growth: float = 0.05
-    """Target sizes the plausible disc grows per lost frame: the target's top image speed plus the
-    camera's own turn while the app coasts. 0.05 at 15 fps is 0.75 sizes/s, a brisk walk of a
-    person (1.3 m/s for 1.75 m); it is per frame because the tracker sees frames, not clocks."""
+    """Motion plausibility: a candidate must lie within (base + speed * lost seconds) target sizes
+    (the belief's longest side) of the last tracked centre; None = no motion check. The base covers
+    the box jitter and the frames the tracker needed to notice the loss. Measured: 2.0 let the
+    occlusion flight's look-alike (2.8 sizes away) in after 33 lost frames; 1.0 kept it out."""
+    relock_motion_speed: float = 0.75
+    """Target sizes per second the plausible disc grows: the target's top image speed plus the
+    camera's own turn while the app coasts. 0.75 is a brisk walk of a person measured by height
+    (1.3 m/s for 1.75 m). Measured on the follow flight (twin 6.2 sizes away, the target re-emerging
+    3 sizes away after 3.7 s): at 15 fps 0.75/s passes and at 10 fps too; as 0.05 per frame fixed
+    (0.5/s at 10 fps) the target outran the disc at 10 fps and the twin was locked 8.8 s later."""
+    frame_rate: float = 15.0
+    """Frames per second the tracker is fed (the app's tracking rate; the sim's camera runs at 15):
+    turns `relock_motion_speed` into a per-frame growth. The tracker sees frames, not clocks."""
     relock_appearance: float | None = 0.85
     """Appearance check: the candidate's exemplar features must have a cosine similarity with the
     target's buffered views of at least this fraction of the bar calibrated from the tracker's own
@@ -174,10 +180,17 @@ class Bobby2Params:
             self.relock_motion_base > 0 and math.isfinite(self.relock_motion_base)
         ):
             raise bad("relock_motion_base", "must be a finite number > 0 (target sizes) or None")
-        if not (self.relock_motion_growth >= 0 and math.isfinite(self.relock_motion_growth)):
-            raise bad("relock_motion_growth", "must be a finite number >= 0 (target sizes per lost frame)")
+        if not (self.relock_motion_speed >= 0 and math.isfinite(self.relock_motion_speed)):
+            raise bad("relock_motion_speed", "must be a finite number >= 0 (target sizes per second)")
+        if not (self.frame_rate > 0 and math.isfinite(self.frame_rate)):
+            raise bad("frame_rate", "must be a finite number > 0 (frames per second)")
         if self.relock_history < 1:
             raise bad("relock_history", "must be >= 1")
+
+    @property
+    def relock_growth_per_frame(self) -> float:
+        """Target sizes the plausible disc grows per lost frame."""
+        return self.relock_motion_speed / self.frame_rate
 
     @property
     def drop_interval(self) -> int:

@@ -116,7 +116,7 @@ class RelockGate:
     """Decides whether a detection made while the target is lost may re-lock the tracker.
 
     Objectness cannot tell the target from a twin, so three independent checks run, cheapest first:
-    1. motion: the candidate must lie within (base + growth * lost frames) target sizes of the last
+    1. motion: the candidate must lie within (base + speed * lost time) target sizes of the last
        tracked centre (the target cannot have got further yet);
     2. appearance: the cosine similarity of its exemplar features with the buffered views of the
        target (slot 0, the operator's, and the refreshed ones; the best counts) must reach
@@ -173,7 +173,7 @@ class RelockGate:
         p = self.params
         if p.relock_motion_base is None:
             return math.inf
-        return self._size * (p.relock_motion_base + p.relock_motion_growth * max(lost_frames, 0))
+        return self._size * (p.relock_motion_base + p.relock_growth_per_frame * max(lost_frames, 0))
 
     def distance(self, center: tuple[float, float]) -> float:
         return math.hypot(center[0] - self._anchor[0], center[1] - self._anchor[1])
