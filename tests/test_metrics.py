@@ -82,6 +82,9 @@ def test_score_frames_skips_init_and_absent_frames_and_rates_presence() -> None:
     assert summary["SR50"] == pytest.approx(1 / 3)  # strictly above 0.5
     assert summary["TPR"] == pytest.approx(2 / 3)  # said present on frames 1 and 3, not on 5
     assert summary["TNR"] == pytest.approx(0.5)  # said absent on frame 2, present on frame 4
+    # VOT-LT F: credited IoU = frames 1 and 3 (said present) = 1.0 + 0.5; said present on 3 frames
+    # (1, 3 and absent frame 4): Pr = 1.5 / 3; 3 present frames: Re = 1.5 / 3
+    assert summary["F"] == pytest.approx(0.5)
     later = metrics.score_frames(pred, said, gt, absent, init_index=3)
     assert later.ious.size == 1 and later.said_present_on_absent.tolist() == [True]
 
@@ -96,6 +99,18 @@ def test_summary_pools_frames_over_sequences_like_got10k() -> None:
     assert pooled["precision20"] == pytest.approx(0.25)
     assert pooled["TNR"] == 1.0 and pooled["TPR"] == pytest.approx(0.75)
     assert metrics.summarize(short).TNR is None  # no absent frames: no TNR, rather than a fake 0 or 1
+
+
+def test_lt_fscore_charges_boxes_on_absent_frames_and_credits_nothing_called_absent() -> None:
+    ious = np.array([0.8, 0.6, 0.0])
+    perfect_presence = metrics.lt_fscore(ious, np.array([True, True, True]), np.zeros(4, bool))
+    always_present = metrics.lt_fscore(ious, np.array([True, True, True]), np.ones(4, bool))
+    silent = metrics.lt_fscore(ious, np.zeros(3, bool), np.zeros(4, bool))
+    assert perfect_presence == pytest.approx(1.4 / 3)  # Pr = Re = mean IoU
+    assert always_present is not None and perfect_presence is not None and always_present < perfect_presence
+    assert always_present == pytest.approx(2 * (1.4 / 7) * (1.4 / 3) / (1.4 / 7 + 1.4 / 3))
+    assert silent == 0.0
+    assert metrics.lt_fscore(np.zeros(0), np.zeros(0, bool), np.ones(2, bool)) is None
 
 
 def test_metric_inputs_are_checked() -> None:

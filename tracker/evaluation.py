@@ -159,7 +159,7 @@ def evaluate(
     """Evaluate one tracker on `sequences`; returns the report entry for it (see the module docstring).
 
     `tracker_factory` is called once per sequence so that no state leaks from one clip to the next.
-    Keys: AO, SR50, SR75, AUC, precision20, TPR, TNR (pooled over all frames), ms_per_frame (median
+    Keys: AO, SR50, SR75, AUC, precision20, TPR, TNR, F (VOT-LT F-score; pooled over all frames), ms_per_frame (median
     ``update()``), ms_p90, fps, frames, absent_frames, curve (101 success values) and sequences
     (the same figures per sequence).
     """
@@ -236,6 +236,7 @@ def format_table(results: dict[str, Any], skipped: dict[str, str]) -> str:
         ("P@20", "precision20", ".3f"),
         ("TPR", "TPR", ".3f"),
         ("TNR", "TNR", ".3f"),
+        ("F", "F", ".3f"),
         ("ms", "ms_per_frame", ".2f"),
         ("fps", "fps", ".1f"),
     ]

@@ -174,7 +174,9 @@ class Summary:
     """Accuracy figures over some frames (one sequence, or a dataset pooled).
 
     TPR: share of present frames the tracker called present; TNR: share of absent frames it called
-    absent (None when there were no such frames).
+    absent (None when there were no such frames). F: the VOT long-term tracking F-score at the
+    tracker's own presence verdict (see `lt_fscore`), which, unlike AO, also charges a tracker for
+    boxes it reports while the target is gone and credits nothing it reports while calling it absent.
     """
 
     AO: float
@@ -186,6 +188,7 @@ class Summary:
     TNR: float | None
     frames: int
     absent_frames: int
+    F: float | None = None
 
     def as_dict(self) -> dict[str, float | int | None]:
         return {
@@ -198,7 +201,25 @@ class Summary:
             "TNR": self.TNR,
             "frames": self.frames,
             "absent_frames": self.absent_frames,
+            "F": self.F,
         }
+
+
+def lt_fscore(ious: np.ndarray, said_on_present: np.ndarray, said_on_absent: np.ndarray) -> float | None:
+    """VOT long-term tracking F-score (Lukezic et al., "Now you see me", 2020) at one presence verdict.
+
+    Precision = mean IoU over the frames the tracker called present (a frame without the target counts
+    0); recall = mean IoU over the frames with the target (a frame called absent counts 0);
+    F = 2 Pr Re / (Pr + Re). `ious` and `said_on_present` are over the present frames, in the same
+    order. None when there are no present frames.
+    """
+    if ious.size == 0:
+        return None
+    credited = float(np.sum(np.where(said_on_present, np.nan_to_num(ious), 0.0)))
+    said = int(np.count_nonzero(said_on_present)) + int(np.count_nonzero(said_on_absent))
+    precision = credited / said if said else 0.0
+    recall = credited / ious.size
+    return 2.0 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
 
 
 def summarize(scores: FrameScores | Iterable[FrameScores]) -> Summary:
@@ -219,6 +240,7 @@ def summarize(scores: FrameScores | Iterable[FrameScores]) -> Summary:
         TNR=tnr,
         frames=int(ious.size),
         absent_frames=int(on_absent.size),
+        F=lt_fscore(ious, on_present, on_absent),
     )
 
 
