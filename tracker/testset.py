@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from tracker.datasets import DatasetError, Sequence, load_got10k_sequence
-from tracker.training.split import TEST_VIDEOS
+from tracker.training.split import TEST_VIDEOS, VALIDATION_VIDEOS
 
 log = logging.getLogger(__name__)
 
@@ -464,12 +464,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_SOURCE,
         help=f"folder holding the test videos (default {DEFAULT_SOURCE})",
     )
+    parser.add_argument(
+        "--split",
+        choices=("test", "validation"),
+        default="test",
+        help="test: the test videos (default); validation: the same cut-away set of the validation videos "
+        "(--source ../shared/data/sot), what BOBBY2's checkpoint and presence threshold were chosen on",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
+    split = getattr(args, "split", "test")
+    names_wanted = VALIDATION_VIDEOS if split == "validation" else TEST_VIDEOS
     try:
-        names = build_testset(args.source, args.out, progress=not getattr(args, "no_progress", False))
+        names = build_testset(
+            args.source, args.out, names_wanted, progress=not getattr(args, "no_progress", False)
+        )
     except TestsetError as exc:
         print(f"testset: {exc}", file=sys.stderr)
         return 2
@@ -477,6 +488,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"test set: {out} ({len(names)} sequences)")
     print(
         f"next: tu3-follow eval --dataset {out} --trackers nano,csrt,bobby2,bobby2-int8 "
-        "--report runs/eval/test.json --plot runs/eval/test.png"
+        f"--report runs/eval/{split}.json --plot runs/eval/{split}.png"
     )
     return 0
