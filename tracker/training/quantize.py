@@ -138,9 +138,16 @@ def calibration_crops(spec: ModelSpec, root: Path, count: int, seed: int = 0) ->
         train = [s for s in open_dataset(root) if not is_validation(s.name) and not is_test(s.name)]
     except DatasetError as exc:
         raise QuantizeError(f"calibration data {root}: {exc}") from exc
-    train = [s for s in train if int(np.count_nonzero(~np.asarray(s.absent))) >= 2]
+    if not any(int(np.count_nonzero(~np.asarray(s.absent))) >= 2 for s in train):
+        raise QuantizeError(f"no training clip with 2+ visible frames in {root}")
+    return crops_from(spec, train, count, seed)
+
+
+def crops_from(spec: ModelSpec, sequences: Sequence[object], count: int, seed: int = 0) -> CropSet:
+    """`count` samples from `sequences` (tracker.datasets.Sequence-like: boxes, absent, read_frame)."""
+    train = [s for s in sequences if int(np.count_nonzero(~np.asarray(s.absent))) >= 2]  # type: ignore[attr-defined]
     if not train or count < 1:
-        raise QuantizeError(f"no training clip with 2+ visible frames in {root} (or count {count} < 1)")
+        raise QuantizeError(f"no sequence with 2+ visible frames (or count {count} < 1)")
     X, Z, beta = spec.search_size, spec.exemplar_size, spec.beta
     rng = np.random.default_rng(seed)
 
@@ -158,7 +165,7 @@ def calibration_crops(spec: ModelSpec, root: Path, count: int, seed: int = 0) ->
     pos: list[bool] = []
     while len(xs) < count:
         seq = train[int(rng.integers(0, len(train)))]
-        present = np.flatnonzero(~np.asarray(seq.absent))
+        present = np.flatnonzero(~np.asarray(seq.absent))  # type: ignore[attr-defined]
         t = int(rng.choice(present[1:]))
         zs.append(crop(seq, t, 1.0, Z))
         negative = rng.random() < 0.3
