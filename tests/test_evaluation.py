@@ -199,3 +199,42 @@ def test_init_waits_for_the_first_visible_frame(tmp_path: Path) -> None:
     assert run.update_times.size == 3
     result = evaluate(NullTracker, [seq], name="null", progress=False)
     assert result["frames"] == 3 and result["absent_frames"] == 0  # absent frames before init do not count
+
+
+def test_eval_runs_bobby2_on_another_model_stem(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--bobby2-model: a checkpoint's export is scored exactly like the shipped model; a wrong stem is
+    reported as skipped with the missing file named, not a crash."""
+    import shutil
+
+    from tracker.bobby2 import MODELS_DIR
+    from tracker.model_io import model_paths
+
+    sot = shared_path("data", "sot")
+    stem = tmp_path / "copy" / "bobby2_pi"
+    stem.parent.mkdir()
+    for src, dst in zip(model_paths(MODELS_DIR / "bobby2_pi"), model_paths(stem), strict=True):
+        shutil.copy(src, dst)
+    reports = {}
+    for label, extra in (
+        ("shipped", []),
+        ("copy", ["--bobby2-model", str(stem)]),
+        ("bad", ["--bobby2-model", str(tmp_path / "nope")]),
+    ):
+        reports[label] = tmp_path / f"{label}.json"
+        argv = [
+            "eval",
+            "--dataset",
+            str(sot),
+            "--trackers",
+            "bobby2",
+            "--sequences",
+            "wakeboard7",
+            "--max-frames",
+            "15",
+        ]
+        expected = 1 if label == "bad" else 0  # nothing evaluated: exit 1, report still written
+        assert main([*argv, "--report", str(reports[label]), *extra, "--no-progress"]) == expected
+    shipped, copy, bad = (json.loads(reports[k].read_text()) for k in ("shipped", "copy", "bad"))
+    assert copy["trackers"]["bobby2"]["AO"] == shipped["trackers"]["bobby2"]["AO"] > 0.3
+    assert copy["config"]["bobby2_model"] == str(stem)
+    assert "bobby2" in bad["skipped"] and "nope" in bad["skipped"]["bobby2"]

@@ -299,6 +299,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         help="NanoTrack v2 model folder (default: $TU3_NANOTRACK_DIR or ../shared/peers/nanotrack/v2)",
     )
+    parser.add_argument(
+        "--bobby2-model",
+        type=Path,
+        help="model stem the bobby2 names run instead of the shipped one (e.g. an exported checkpoint)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -319,7 +324,9 @@ def run(args: argparse.Namespace) -> int:
     results, skipped = evaluate_many(
         names,
         sequences,
-        build=lambda n: build_tracker(n, threads=args.threads, nano_dir=args.nano_dir),
+        build=lambda n: build_tracker(
+            n, threads=args.threads, nano_dir=args.nano_dir, bobby2_model=getattr(args, "bobby2_model", None)
+        ),
         max_frames=args.max_frames,
         results_dir=args.results,
         progress=not args.no_progress,
@@ -333,6 +340,7 @@ def run(args: argparse.Namespace) -> int:
             "threads": args.threads,
             "max_frames": args.max_frames,
             "nano_dir": str(args.nano_dir) if args.nano_dir else None,
+            "bobby2_model": str(args.bobby2_model) if getattr(args, "bobby2_model", None) else None,
             "protocol": "GOT-10k: init on first visible frame, init frame and absent frames excluded, "
             "frames pooled, boxes clipped to the image, only update() timed",
         },

@@ -51,8 +51,14 @@ def set_opencv_threads(threads: int) -> None:
     cv2.setNumThreads(threads)
 
 
-def build_tracker(name: str, *, threads: int = 1, nano_dir: Path | None = None) -> Tracker:
-    """Build the tracker called `name` (see `TRACKER_NAMES`) using `threads` CPU threads."""
+def build_tracker(
+    name: str, *, threads: int = 1, nano_dir: Path | None = None, bobby2_model: Path | None = None
+) -> Tracker:
+    """Build the tracker called `name` (see `TRACKER_NAMES`) using `threads` CPU threads.
+
+    `bobby2_model`: a model stem (``<stem>.exemplar.onnx`` + ``<stem>.track.onnx``) that the BOBBY2
+    names run instead of the shipped one, e.g. a training checkpoint's export being compared.
+    """
     key = name.strip().lower()
     if threads < 1:
         raise TrackerUnavailable(f"{name}: threads must be >= 1, got {threads}")
@@ -69,11 +75,11 @@ def build_tracker(name: str, *, threads: int = 1, nano_dir: Path | None = None) 
         set_opencv_threads(threads)
         return peers.build_nano(Path(nano_dir) if nano_dir is not None else default_nano_dir())
     if key in BOBBY2_NAMES:
-        return _build_bobby2(key, threads)
+        return _build_bobby2(key, threads, bobby2_model)
     raise TrackerUnavailable(f"{name}: unknown tracker (known: {', '.join(TRACKER_NAMES)})")
 
 
-def _build_bobby2(variant: str, threads: int) -> Tracker:
+def _build_bobby2(variant: str, threads: int, model: Path | None = None) -> Tracker:
     try:
         module = importlib.import_module("tracker.bobby2")
     except ModuleNotFoundError as exc:
@@ -83,5 +89,10 @@ def _build_bobby2(variant: str, threads: int) -> Tracker:
     build = getattr(module, "build_bobby2", None)
     if build is None:
         raise TrackerUnavailable(f"{variant}: tracker.bobby2 has no build_bobby2() yet")
-    tracker: Tracker = build(variant, threads=threads)
-    return tracker
+    if model is None:
+        tracker: Tracker = build(variant, threads=threads)
+        return tracker
+    from tracker.bobby2 import Bobby2Params
+
+    custom: Tracker = build(variant, threads=threads, params=Bobby2Params(model=Path(model)))
+    return custom
