@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 SHARED  ?= ../shared
 OUT     ?= out
 
-.PHONY: demo test lint typecheck unit bench train install clean peers-opencv sysdeps
+.PHONY: demo test lint typecheck unit bench train valset testset install clean peers-opencv sysdeps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -62,8 +62,17 @@ test: sysdeps lint typecheck unit
 bench: $(STAMP)
 	$(BIN)/tu3-follow bench --dataset $(SHARED)/data/sot --trackers bobby2,bobby2-int8,nano,csrt --json $(OUT)/bench.json
 
+# The shipped bobby2_pi recipe (tracker/models/MODEL_CARD.md): train with snapshots, then score each
+# snapshot's export on the validation cut-away set (make valset) and keep the best F.
 train: $(STAMP)
-	$(BIN)/tu3-follow train --config pi --data $(SHARED)/data/sot --extra $(SHARED)/data/sot_extra --out runs/pi --minutes 60
+	$(BIN)/tu3-follow train --config pi --data $(SHARED)/data/sot --extra $(SHARED)/data/sot_extra --out runs/pi191 \
+		--minutes 16 --seed 0 --search-size 191 --fusion mean --validate-minutes 1.5 --keep-snapshots
+
+valset: $(STAMP)
+	$(BIN)/tu3-follow testset --split validation --source $(SHARED)/data/sot --out runs/valset
+
+testset: $(STAMP)
+	$(BIN)/tu3-follow testset --split test --source $(SHARED)/data/sot_extra --out runs/testset
 
 clean:
 	rm -rf $(VENV) $(OUT) build *.egg-info
