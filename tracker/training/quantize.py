@@ -1,15 +1,42 @@
 """Static QDQ int8 quantisation of the BOBBY2 graphs, with the nodes that matter kept float by measurement.
 
-Recipe (onnxruntime ``quantize_static``, QDQ format, only Conv/MatMul/Gemm): see `QuantRecipe`.
-Never dynamic quantisation: it turns convolutions into ConvInteger, 4-5x slower than fp32 here.
+Recipe (`DEFAULT_RECIPE`): onnxruntime ``quantize_static``, QDQ, per-channel int8 weights, uint8
+activations, percentile-99.999 ranges on 64 calibration crops, Conv/MatMul/Gemm only. Never dynamic
+quantisation: it turns convolutions into ConvInteger, 4-5x slower than fp32 here.
 
 Which nodes stay float is measured, not guessed (`sensitivity`): every quantisable node of both graphs
-is quantised on its own (all others float) and the error it alone causes on the track outputs (cls map
-peak and values, loc at the peak, objectness; `OutputError`) is measured on held-out real crops.
-Nodes are then kept float greedily, worst first, until the whole int8 model's error is within the
-budget (`choose_exclusions`). Calibration and held-out crops both come from training clips only
-(split.VALIDATION_VIDEOS and split.TEST_VIDEOS are never read), cut with tracker.crop exactly as the
-runtime cuts them, from different random frames and shifts (different seeds).
+(113 for pi at 191 px) is quantised on its own, all others float, and the error it alone causes on the
+track outputs (cls map values and peak, loc at the peak, objectness; `OutputError`) is measured on
+held-out crops. `plan_int8` keeps the `KEEP_FLOAT` worst float; `export --int8` uses the list it
+produced, stored in `KEEP_FLOAT_NODES` (re-measure with ``python -m tracker.training.quantize``).
+Calibration and held-out crops both come from training clips only (split.VALIDATION_VIDEOS and
+split.TEST_VIDEOS are never read), cut with tracker.crop as the runtime cuts them, from different
+random frames and shifts (seeds 0 and 1).
+
+What was measured (14 Dec 2026, validation AO from the onnxruntime runtime on the 7 validation
+videos, fp32 and int8 in the same run; pi 191 px, runs/pi191/best.pt of 01:12 = mean fusion, step
+1215; fp32 AO 0.676):
+- The ranking is the same on every checkpoint tried (255-px shipped model, 191-px step 0, 1215 and
+  3874): the first convolutions of the backbone, in both graphs, dominate (features.0 conv, then
+  features.1 conv.0), then a few early-stage convs. Their inputs have the widest ranges (raw 0..255
+  pixels, BatchNorm folded); the head and objectness rank low.
+- All 113 nodes int8: AO 0.597 (car16_1 0.61 -> 0.26). 8 kept float (this default): 0.675; 16: 0.679;
+  24: 0.677. The 23:44 recipe (backbone float in the track graph, percentile 99.99): 0.670.
+- With the same 8 kept float: percentile 99.99 0.672, MinMax 0.672, symmetric int8 activations 0.675,
+  asymmetric int8 activations 0.663, per-tensor weights 0.515. Entropy gave the same ranges as MinMax
+  here (identical results) and is slow. Differences of < 0.01 are noise (see below).
+- truck4_1 (a 4x3-px truck) decides the pooled AO and is not a quantisation question: the fp32 model
+  itself loses or keeps it by chance. fp32 copies of the 255-px model with every weight scaled by
+  (1 + 1e-4 N(0,1)) scored truck4_1 0.02 / 0.48 / 0.31 (AO 0.671 / 0.731 / 0.708) against 0.509
+  unperturbed; with 1e-3, 0.02-0.24. Its objectness sits at the 0.5 presence threshold for most of
+  the clip, so any change, int8 included, decides whether it is re-found. Judge int8 on the other six
+  videos too.
+- Speed (`tracker.bench`, 1 thread, this 2-core x86 with VNNI/AMX, median ms per update): fp32 3.1-3.2,
+  default int8 3.8-4.0, all int8 4.7-4.9, 16 float 3.4-3.6, 23:44 recipe 3.0-3.2. int8 is slower here:
+  QLinearConv on these small depthwise/SE blocks plus the Q/DQ and layout transposes around the float
+  HardSwish/SE ops cost more than the fp32 NCHWc convs; quantising Add/Mul/GlobalAveragePool/Concat too
+  saved about 10 % and raised the error. Whether int8 pays on the Pi (A72 without dot product, A76 with)
+  must be measured there with ``tu3-follow bench``.
 """
 
 from __future__ import annotations
@@ -97,7 +124,8 @@ KEEP_FLOAT = 8
 HELD_OUT_CROPS = 96
 _BB = "/backbone/features/features."
 #: What `export --int8` keeps float: the KEEP_FLOAT worst nodes of `plan_int8` (DEFAULT_RECIPE, 64
-#: calibration + 96 held-out crops) on runs/pi191 (see the module docstring for the measurement).
+#: calibration + 96 held-out crops) on the pi 191-px model (see the module docstring). A name missing
+#: from a graph (the architecture changed) makes export measure the list instead.
 KEEP_FLOAT_NODES: dict[str, tuple[str, ...]] = {
     "exemplar": (f"{_BB}0/features.0.0/Conv", f"{_BB}1/conv/conv.0/Conv"),
     "track": (
