@@ -52,6 +52,7 @@ import numpy as np
 
 from tracker.crop import context_side, crop_square
 from tracker.model_io import ModelSpec, model_paths
+from tracker.training import TrainingError
 
 if TYPE_CHECKING:
     import onnxruntime as ort
@@ -64,8 +65,9 @@ QUANTIZED_OPS = ("Conv", "MatMul", "Gemm")
 Graph = Literal["exemplar", "track"]
 
 
-class QuantizeError(RuntimeError):
-    """int8 quantisation failed: no usable calibration crops, a graph without the expected outputs, ..."""
+class QuantizeError(TrainingError):
+    """int8 quantisation failed: no usable calibration crops, a graph without its metadata, ...
+    (a TrainingError, so `tu3-follow export` reports it as one line and exits 2)."""
 
 
 def int8_stem(stem: Path) -> Path:
@@ -497,7 +499,7 @@ def quantize_model(
 
     del model
     if spec.head != "map":
-        raise QuantizeError(f"{stem}: int8 is measured on the map head's outputs; head {spec.head!r} is not supported")
+        return _quantize_unmeasured(stem, calib_root, spec, count, recipe)
     held = held_count or count
     ex_q, tr_q = model_paths(int8_stem(stem))
     with tempfile.TemporaryDirectory(prefix="tu3-int8-") as tmp:
@@ -531,6 +533,32 @@ def quantize_model(
             "int8_error_all_nodes": round(plan.error_all_int8.total, 4),
             "int8_error": round(plan.error_plan.total, 4),
             "int8_error_crops": f"{held} held-out training-clip crops (OutputError.total)",
+        },
+    )
+    write_metadata(ex_q, qspec)
+    write_metadata(tr_q, qspec)
+    return ex_q, tr_q
+
+
+def _quantize_unmeasured(stem: Path, calib_root: Path, spec: ModelSpec, count: int, recipe: QuantRecipe) -> tuple[Path, Path]:
+    """The paper's box head has no cls map to measure sensitivity on: both graphs quantised whole."""
+    from tracker.training.export import write_metadata
+
+    ex, tr = model_paths(stem)
+    ex_q, tr_q = model_paths(int8_stem(stem))
+    calib = calibration_crops(spec, calib_root, count, seed=0)
+    with tempfile.TemporaryDirectory(prefix="tu3-int8-") as tmp:
+        GraphQuantizer(ex, Path(tmp), [{"z": z[None]} for z in calib.z], recipe).quantize(ex_q)
+        GraphQuantizer(tr, Path(tmp), track_feeds(calib, buffers(ex, calib)), recipe).quantize(tr_q)
+    qspec = replace(
+        spec,
+        quantized=True,
+        extra={
+            **spec.extra,
+            "int8_recipe": f"static QDQ, {recipe.describe()}, {'/'.join(recipe.op_types)} only",
+            "calibration": f"{count} real crops from training clips of {calib_root}",
+            "int8_keep_float": {"exemplar": [], "track": []},
+            "int8_keep_float_rule": f"head {spec.head!r}: not measured (no cls map), everything quantised",
         },
     )
     write_metadata(ex_q, qspec)
