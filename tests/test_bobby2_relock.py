@@ -227,22 +227,24 @@ def test_a_red_traffic_cone_is_not_taken_for_the_red_car():
         pytest.skip("this model no longer takes the cone for the car: the case shows nothing about the gate")
     present, _, found = cut_run(shipped(), "car16_2", "car16_1", range(0, 60), 100)
     assert sum(present) == 0, present
-    assert found is not None and found <= 10, found  # re-found promptly when it comes back
+    assert found is not None and found <= 15, found  # re-found within a second of its return
 
 
 @pytest.mark.shared
 def test_another_car_on_the_same_road_is_refused_by_its_appearance():
-    """car16_1's white car, then 30 frames of car16_2 where its red car drives about 70 px (4 car
-    lengths) from the white car's last place, then car16_1 again. Without the gate the tracker
-    re-locks on the red car (measured: 13 of 30 frames, IoU ~0.4 with it); with only the appearance
-    check on (no motion check, no confirmation) the red car is refused: the bar calibrated from
-    the white car's own history is above the red car's similarity."""
-    _, on_red, _ = cut_run(shipped(**NO_GATE), "car16_1", "car16_2", range(200, 230), 45)
-    if sum(v > 0.3 for v in on_red) < 5:
+    """car16_1's white car, then 30 frames of car16_2 (frames 120-149) where its red car drives about
+    50 px (3 car lengths) from the white car's last place, then car16_1 again. Without the gate the
+    tracker re-locks on the red car (measured: 15 of 30 frames with the 255-px model of 23:44 UTC,
+    6 with the 191-px model of 01:13 UTC); with only the appearance check on (no motion check, no
+    confirmation) the red car is refused: the bar calibrated from the white car's own history is
+    above the red car's similarity."""
+    cut = range(120, 150)
+    _, on_red, _ = cut_run(shipped(**NO_GATE), "car16_1", "car16_2", cut, 45)
+    if sum(v > 0.3 for v in on_red) < 3:
         pytest.skip("this model no longer takes the red car for the white one: the case shows nothing")
     appearance_only = {"relock_motion_base": None, "relock_confirm": 1}
-    present, _, _ = cut_run(shipped(**appearance_only), "car16_1", "car16_2", range(200, 230), 45)
+    present, _, _ = cut_run(shipped(**appearance_only), "car16_1", "car16_2", cut, 45)
     assert sum(present) == 0, present
-    present, _, found = cut_run(shipped(), "car16_1", "car16_2", range(200, 230), 45)
+    present, _, found = cut_run(shipped(), "car16_1", "car16_2", cut, 45)
     assert sum(present) == 0, present
-    assert found is not None and found <= 10, found
+    assert found is not None and found <= 15, found

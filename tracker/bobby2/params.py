@@ -119,11 +119,15 @@ class Bobby2Params:
     dip on hard frames must not blow the window up. Measured on the validation videos (which have no
     absent frames): widening at once lost a 4-pixel truck for good (truck4_1 AO 0.03); after 5 frames
     still 0.03; after 10 frames 0.51."""
-    redetect_min_target_px: float = 24.0
+    redetect_min_target_px: float = 32.0
     """Stop widening where the target would shrink below this many pixels in the search crop (the
     network cannot find it smaller) and scan the frame with that window instead, one position per
     frame; 0 = no limit (the window grows to the whole frame). Measured on car16_2 with a 30-frame cut
-    to another scene: re-found 57 frames after its return at 12 px, 10 at 40 px, 1 at 24 px."""
+    to another scene (runtime before the re-lock gate): re-found 57 frames after its return at 12 px,
+    10 at 40 px, 1 at 24 px. With the gate and the 191-px model of 01:13 UTC, 24 px kept the follow
+    flight's target (15x37 px in a 270-px window) unseen until its twin became plausible (6 s);
+    32 px re-found it (the 255-px model passes either way; validation AO identical at 24 and 32;
+    the cut-away re-found after 4 frames (255 px) and 8 (191 px))."""
     redetect_growth: float = 1.5
     """Search side grows by this factor per lost frame (DaSiamRPN-LT style)..."""
     redetect_max_steps: int = 12

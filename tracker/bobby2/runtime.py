@@ -247,6 +247,10 @@ class RelockGate:
         return GateVerdict(False, True, f"confirming {self._streak}/{p.relock_confirm}")
 
 
+#: A search window wider than this many normal windows gives only a coarse sighting.
+_COARSE = 1.5
+
+
 class Bobby2Tracker:
     """BOBBY2 (exemplar buffer + scene objectness) behind the `tracker.base.Tracker` protocol."""
 
@@ -332,6 +336,7 @@ class Bobby2Tracker:
         self._last_tracked_center = center
         self._lost = 0
         self._scan = 0
+        self._look_side = 0.0  # side of the next close look at a candidate (0: the normal window)
         self._drops_in_row = 0
         self._refreshed = False
         self._last_track_seconds = 0.0
@@ -446,7 +451,9 @@ class Bobby2Tracker:
         side = context_side(w, h, self.context) * spec.search_size / spec.exemplar_size
         center = self._center
         if self._lost > 0 and self.gate.candidate is not None:
-            return self.gate.candidate, side  # look again, closely, at the detection being confirmed
+            # Look again, closer, at the detection being confirmed: half the window it was seen in,
+            # down to the normal window (a wide window's peak can be tens of pixels off).
+            return self.gate.candidate, max(side, self._look_side)
         steps = min(self._lost - p.redetect_patience, p.redetect_max_steps)
         if self._lost > 0 and steps > 0:
             normal = side
@@ -495,6 +502,7 @@ class Bobby2Tracker:
         t0 = self._timer()
         confirming = self._lost > 0 and self.gate.candidate is not None  # window centred on a candidate
         center, side = self._search_window(W, H)
+        normal_side = context_side(self._size[0], self._size[1], self.context) * X / spec.exemplar_size
         self.search_center, self.search_side = center, side
         _, scale = crop_square(frame, center, side, X, self._pad, out=self._xcrop)
         t1 = self._timer()
@@ -533,10 +541,11 @@ class Bobby2Tracker:
                 (cx, cy),
                 self._lost,
                 lambda: self._similarity(self.exemplar_features(frame, cand)),
-                coarse=widened,
+                coarse=widened or side > _COARSE * normal_side,
                 dip=self._lost <= p.redetect_patience and not confirming,
             )
             present = verdict.accept
+            self._look_side = side / 2.0 if verdict.pending else 0.0
             if verdict.pending:
                 shown = cand
             if not present:
@@ -544,6 +553,7 @@ class Bobby2Tracker:
                           self.name, self._frame, tuple(round(v) for v in cand), obj, verdict.reason)
         elif relocking:
             self.gate.miss()
+            self._look_side = 0.0
         if present:
             if relocking and self._lost > p.redetect_patience:
                 self.buffer.restart_cadence()  # a re-found target earns its way into the buffer again
