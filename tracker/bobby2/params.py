@@ -60,10 +60,13 @@ class Bobby2Params:
 
     # --- re-lock gate (a detection while lost must pass all of these before `present` is True again) ---
     relock_confirm: int = 3
-    """Consecutive agreeing detections (each passing the motion and appearance checks) needed to
-    re-lock; 1 = the first one re-locks. A one-frame objectness spike on clutter or a look-alike seen
-    in passing does not steer the drone (measured on the follow flight: a single 0.97 spike on a
-    background patch re-locked and refreshed the buffer with it)."""
+    """Consecutive agreeing close looks (each passing the motion and appearance checks) needed to
+    re-lock after a loss; 1 = the first one re-locks. A one-frame objectness spike on clutter or a
+    look-alike seen in passing does not steer the drone (before the gate, on the follow flight, a
+    single 0.97 spike on a background patch re-locked and refreshed the buffer with it). Measured
+    cost: 2 frames per re-lock; alone (no motion check) it did not keep the occlusion flight off
+    its look-alike. The motion check does the measured work; this and the appearance check are
+    the guards against what it lets through."""
     relock_agree: float = 1.0
     """Two detections agree when their centres are within this many target sizes (longest side of the
     belief) of each other."""
