@@ -14,29 +14,30 @@ split.TEST_VIDEOS are never read), cut with tracker.crop as the runtime cuts the
 random frames and shifts (seeds 0 and 1).
 
 What was measured (14 Dec 2026, validation AO from the onnxruntime runtime on the 7 validation
-videos, fp32 and int8 in the same run; pi 191 px, runs/pi191/best.pt of 01:12 = mean fusion, step
-1215; fp32 AO 0.676):
-- The ranking is the same on every checkpoint tried (255-px shipped model, 191-px step 0, 1215 and
-  3874): the first convolutions of the backbone, in both graphs, dominate (features.0 conv, then
+videos, all variants in one run; the shipped pi model: 191 px, mean fusion, runs/pi191/best.pt =
+step 1215; fp32 AO 0.676, and `tu3-follow eval` gave bobby2 0.676 / bobby2-int8 (this default) 0.675):
+- The ranking had the same top on every checkpoint tried (the 255-px 23:44 model, 191-px steps 0 and
+  1215): the first convolutions of the backbone, in both graphs, dominate (features.0 conv, then
   features.1 conv.0), then a few early-stage convs. Their inputs have the widest ranges (raw 0..255
   pixels, BatchNorm folded); the head and objectness rank low.
-- All 113 nodes int8: AO 0.597 (car16_1 0.61 -> 0.26). 8 kept float (this default): 0.675; 16: 0.679;
-  24: 0.677. The 23:44 recipe (backbone float in the track graph, percentile 99.99): 0.670.
+- All 113 nodes int8: AO 0.644. 8 kept float (this default): 0.675; 16: 0.676; 24: 0.664 (car16_1
+  0.48, noise). The 23:44 recipe (track backbone float, percentile 99.99): 0.673.
 - With the same 8 kept float: percentile 99.99 0.672, MinMax 0.672, symmetric int8 activations 0.675,
   asymmetric int8 activations 0.663, per-tensor weights 0.515. Entropy gave the same ranges as MinMax
-  here (identical results) and is slow. Differences of < 0.01 are noise (see below).
-- truck4_1 (a 4x3-px truck) decides the pooled AO and is not a quantisation question: the fp32 model
-  itself loses or keeps it by chance. fp32 copies of the 255-px model with every weight scaled by
+  (identical results on the step-0 model) and is slow. Differences below about 0.01 are noise: car16_1
+  alone moves between 0.47 and 0.63 across variants whose output errors differ little.
+- truck4_1 (a 4x3-px truck) made the 23:44 gap (0.509 fp32 -> 0.021 int8) and is not a quantisation
+  question: the fp32 model itself loses or keeps it by chance (the 191-px model loses it in fp32, 0.028). fp32 copies of the 255-px model with every weight scaled by
   (1 + 1e-4 N(0,1)) scored truck4_1 0.02 / 0.48 / 0.31 (AO 0.671 / 0.731 / 0.708) against 0.509
   unperturbed; with 1e-3, 0.02-0.24. Its objectness sits at the 0.5 presence threshold for most of
   the clip, so any change, int8 included, decides whether it is re-found. Judge int8 on the other six
   videos too.
-- Speed (`tracker.bench`, 1 thread, this 2-core x86 with VNNI/AMX, median ms per update): fp32 3.1-3.2,
-  default int8 3.8-4.0, all int8 4.7-4.9, 16 float 3.4-3.6, 23:44 recipe 3.0-3.2. int8 is slower here:
-  QLinearConv on these small depthwise/SE blocks plus the Q/DQ and layout transposes around the float
-  HardSwish/SE ops cost more than the fp32 NCHWc convs; quantising Add/Mul/GlobalAveragePool/Concat too
-  saved about 10 % and raised the error. Whether int8 pays on the Pi (A72 without dot product, A76 with)
-  must be measured there with ``tu3-follow bench``.
+- Speed (`tracker.bench`, 1 thread, this 2-core x86 with VNNI/AMX, median ms per update, two runs):
+  fp32 2.6 / 2.6, this default 3.4 / 2.9, all int8 4.4 / 3.9, 16 float 3.3 / 2.9, 23:44 recipe 2.7 / 2.4.
+  int8 is slower here: QLinearConv on these small depthwise/SE blocks plus the Q/DQ and layout
+  transposes around the float HardSwish/SE ops cost more than fp32's NCHWc convs; quantising
+  Add/Mul/GlobalAveragePool/Concat too saved about 10 % and raised the error. Whether int8 pays on the
+  Pi (Cortex-A72 without dot-product instructions, A76 with) must be measured there (`tu3-follow bench`).
 """
 
 from __future__ import annotations
@@ -125,9 +126,10 @@ KEEP_FLOAT = 8
 #: Held-out crops the sensitivity is measured on (training clips, another seed than calibration).
 HELD_OUT_CROPS = 96
 _BB = "/backbone/features/features."
-#: What `export --int8` keeps float: the KEEP_FLOAT worst nodes of `plan_int8` (DEFAULT_RECIPE, 64
-#: calibration + 96 held-out crops) on the pi 191-px model (see the module docstring). A name missing
-#: from a graph (the architecture changed) makes export measure the list instead.
+#: What `export --int8` keeps float: the KEEP_FLOAT worst nodes by `plan_int8` (DEFAULT_RECIPE, 64
+#: calibration + 96 held-out crops), measured with ``python -m tracker.training.quantize`` on the
+#: shipped 191-px model (runs/pi191/best.pt, step 1215; the same 8 on its step 0). A name missing from
+#: a graph (the architecture changed) makes export measure the list instead.
 KEEP_FLOAT_NODES: dict[str, tuple[str, ...]] = {
     "exemplar": (f"{_BB}0/features.0.0/Conv", f"{_BB}1/conv/conv.0/Conv"),
     "track": (
