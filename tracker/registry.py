@@ -94,5 +94,8 @@ def _build_bobby2(variant: str, threads: int, model: Path | None = None) -> Trac
         return tracker
     from tracker.bobby2 import Bobby2Params
 
-    custom: Tracker = build(variant, threads=threads, params=Bobby2Params(model=Path(model)))
+    stem = Path(model)
+    if variant == "bobby2-int8" and not stem.name.endswith("-int8"):
+        stem = stem.with_name(stem.name + "-int8")  # <stem> names an export: fp32 and -int8 side by side
+    custom: Tracker = build(variant, threads=threads, params=Bobby2Params(model=stem))
     return custom
