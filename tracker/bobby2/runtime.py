@@ -14,7 +14,8 @@ position per frame; the window never grows past, and the scan never visits, plac
 have reached yet. A detection above the (re-lock) threshold is only a candidate: `RelockGate`
 re-locks when it lies where the target could have gone, looks like the target's buffered views (a
 bar calibrated from the tracker's own history) and was seen on `relock_confirm` consecutive frames
-in one place; until then the target is reported absent (with the candidate's box).
+in one place; a sighting in a wide window is first looked at again at half that window, down to the
+normal one. Until the gate passes the target is reported absent (with the candidate's box).
 
 This module imports onnxruntime, numpy and OpenCV only: never torch.
 """
