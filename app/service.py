@@ -101,14 +101,17 @@ def build_configured_tracker(config: AppConfig) -> Any:
 
     t = config.tracker
     try:
-        if t.name in BOBBY2_NAMES and (t.params or t.model):
+        if t.name in BOBBY2_NAMES:
             from pathlib import Path
 
             from tracker.bobby2 import build_bobby2
             from tracker.bobby2.params import Bobby2Params
 
             try:
-                params = Bobby2Params(**t.params)
+                # The re-lock gate reasons in target sizes per second and sees only frames: tell it
+                # the camera rate unless [tracker.params] says otherwise (a slower tracking rate only
+                # makes the gate stricter).
+                params = Bobby2Params(**{"frame_rate": config.machine.camera_fps, **t.params})
             except TypeError as exc:
                 raise ConfigError(f"tracker.params: {exc}") from exc
             if t.model:

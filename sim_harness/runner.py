@@ -127,9 +127,10 @@ class OracleTracker:
         return TrackResult(self._box or (0.0, 0.0, 1.0, 1.0), 0.0, False)
 
 
-def build_sim_tracker(options: RunOptions, camera: ClockedCamera) -> tuple[Tracker, str, str]:
-    """(tracker, its name, a note on any fallback taken)."""
-    from tracker.registry import build_tracker
+def build_sim_tracker(options: RunOptions, camera: ClockedCamera, fps: float = 15.0) -> tuple[Tracker, str, str]:
+    """(tracker, its name, a note on any fallback taken). BOBBY2 is told the camera rate `fps`: its
+    re-lock gate turns target sizes per second into a per-frame reach (tracker.bobby2.params)."""
+    from tracker.registry import BOBBY2_NAMES, build_tracker
 
     if options.tracker == "oracle":
         return OracleTracker(camera), "oracle", "ground-truth test double"
@@ -137,7 +138,12 @@ def build_sim_tracker(options: RunOptions, camera: ClockedCamera) -> tuple[Track
     notes: list[str] = []
     for name in names:
         try:
-            tracker = build_tracker(name, threads=options.threads, nano_dir=options.nano_dir)
+            if name in BOBBY2_NAMES:
+                from tracker.bobby2 import Bobby2Params, build_bobby2
+
+                tracker: Tracker = build_bobby2(name, threads=options.threads, params=Bobby2Params(frame_rate=fps))
+            else:
+                tracker = build_tracker(name, threads=options.threads, nano_dir=options.nano_dir)
         except TrackerUnavailable as exc:
             log.warning("tracker %s unavailable: %s", name, exc)
             notes.append(f"{name} unavailable: {exc}")
@@ -409,7 +415,7 @@ class ClosedLoop:
         self.faults = FaultInjector(self.vehicle, camera, self.clock)
         base = load_config(opt.config_path)
         cfg = sim_config(base, model, size)
-        tracker, tracker_name, note = build_sim_tracker(opt, camera)
+        tracker, tracker_name, note = build_sim_tracker(opt, camera, sc.fps)
         log.info("scenario %s: tracker %s%s", sc.name, tracker_name, f" ({note})" if note else "")
         link_cfg = LinkConfig(url=self.vehicle.client_url("udpout"),
                               stream_rates={"ATTITUDE": max(20.0, 2 * sc.fps), "GLOBAL_POSITION_INT": 5.0,
