@@ -127,3 +127,7 @@ def test_parameter_overrides_are_typed_and_checked():
         experiments.parse_overrides(["presence_treshold=0.3"])
     with pytest.raises(experiments.ExperimentError, match="not a number"):
         experiments.parse_overrides(["penalty_k=abc"])
+    assert experiments.parse_overrides(["relock_buffer_views=false"]) == {"relock_buffer_views": False}
+    assert experiments.parse_overrides(["relock_buffer_views=True"]) == {"relock_buffer_views": True}
+    with pytest.raises(experiments.ExperimentError, match="true/false"):
+        experiments.parse_overrides(["relock_buffer_views=maybe"])

@@ -182,14 +182,18 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
             )
         text = text.strip()
         try:
-            if text.lower() in ("none", "off"):
+            if str(known[key].type).startswith("bool"):
+                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError(text)
+                out[key] = text.lower() in ("true", "1", "yes")
+            elif text.lower() in ("none", "off"):
                 out[key] = None
             elif str(known[key].type).startswith("int"):  # annotations are strings here
                 out[key] = int(text)
             else:
                 out[key] = float(text)
         except ValueError as exc:
-            raise ExperimentError(f"--set {item!r}: {text!r} is not a number") from exc
+            raise ExperimentError(f"--set {item!r}: {text!r} is not a number (or true/false for a switch)") from exc
     return out
 
 
