@@ -497,7 +497,6 @@ def quantize_model(
     kept float. `model` is not needed (crops and buffers come from the fp32 ONNX graphs); it stays
     in the signature the export CLI calls.
     """
-    from tracker.training.export import write_metadata
 
     del model
     if spec.head != "map":
@@ -523,28 +522,52 @@ def quantize_model(
             rule = f"the {measure} nodes whose lone quantisation moved the track outputs most on {held} held-out crops"
         ex_q.write_bytes(q_ex.read_bytes())
         tr_q.write_bytes(q_tr.read_bytes())
+    _write_int8_spec(
+        spec,
+        (ex_q, tr_q),
+        recipe,
+        f"{count} real crops from training clips of {calib_root}",
+        {g: list(nodes) for g, nodes in plan.keep_float.items()},
+        rule,
+        {
+            "int8_error_all_nodes": round(plan.error_all_int8.total, 4),
+            "int8_error": round(plan.error_plan.total, 4),
+            "int8_error_crops": f"{held} held-out training-clip crops (OutputError.total)",
+        },
+    )
+    return ex_q, tr_q
+
+
+def _write_int8_spec(
+    spec: ModelSpec,
+    paths: tuple[Path, Path],
+    recipe: QuantRecipe,
+    calibration: str,
+    keep_float: dict[str, list[str]],
+    rule: str,
+    more: dict[str, object] | None = None,
+) -> None:
+    """The fp32 spec marked quantized, with what was quantised and how, into both int8 graphs."""
+    from tracker.training.export import write_metadata
+
     qspec = replace(
         spec,
         quantized=True,
         extra={
             **spec.extra,
             "int8_recipe": f"static QDQ, {recipe.describe()}, {'/'.join(recipe.op_types)} only",
-            "calibration": f"{count} real crops from training clips of {calib_root}",
-            "int8_keep_float": {g: list(nodes) for g, nodes in plan.keep_float.items()},
+            "calibration": calibration,
+            "int8_keep_float": keep_float,
             "int8_keep_float_rule": rule,
-            "int8_error_all_nodes": round(plan.error_all_int8.total, 4),
-            "int8_error": round(plan.error_plan.total, 4),
-            "int8_error_crops": f"{held} held-out training-clip crops (OutputError.total)",
+            **(more or {}),
         },
     )
-    write_metadata(ex_q, qspec)
-    write_metadata(tr_q, qspec)
-    return ex_q, tr_q
+    for path in paths:
+        write_metadata(path, qspec)
 
 
 def _quantize_unmeasured(stem: Path, calib_root: Path, spec: ModelSpec, count: int, recipe: QuantRecipe) -> tuple[Path, Path]:
     """The paper's box head has no cls map to measure sensitivity on: both graphs quantised whole."""
-    from tracker.training.export import write_metadata
 
     ex, tr = model_paths(stem)
     ex_q, tr_q = model_paths(int8_stem(stem))
@@ -552,19 +575,14 @@ def _quantize_unmeasured(stem: Path, calib_root: Path, spec: ModelSpec, count: i
     with tempfile.TemporaryDirectory(prefix="tu3-int8-") as tmp:
         GraphQuantizer(ex, Path(tmp), [{"z": z[None]} for z in calib.z], recipe).quantize(ex_q)
         GraphQuantizer(tr, Path(tmp), track_feeds(calib, buffers(ex, calib)), recipe).quantize(tr_q)
-    qspec = replace(
+    _write_int8_spec(
         spec,
-        quantized=True,
-        extra={
-            **spec.extra,
-            "int8_recipe": f"static QDQ, {recipe.describe()}, {'/'.join(recipe.op_types)} only",
-            "calibration": f"{count} real crops from training clips of {calib_root}",
-            "int8_keep_float": {"exemplar": [], "track": []},
-            "int8_keep_float_rule": f"head {spec.head!r}: not measured (no cls map), everything quantised",
-        },
+        (ex_q, tr_q),
+        recipe,
+        f"{count} real crops from training clips of {calib_root}",
+        {"exemplar": [], "track": []},
+        f"head {spec.head!r}: not measured (no cls map), everything quantised",
     )
-    write_metadata(ex_q, qspec)
-    write_metadata(tr_q, qspec)
     return ex_q, tr_q
 
 
