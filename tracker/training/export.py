@@ -33,7 +33,15 @@ class ExportError(Exception):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--checkpoint", type=Path, required=True, help="training checkpoint (runs/pi/best.pt)")
+    which = parser.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", type=Path, help="training checkpoint (runs/pi191/step001215.pt)")
+    which.add_argument(
+        "--select-from",
+        type=Path,
+        help="a run folder of step<N>.pt snapshots: export the one with the best VOT-LT F on --valset "
+        "(tracker/training/select.py; scores in <run>/selection.json)",
+    )
+    parser.add_argument("--valset", type=Path, help="with --select-from: a GOT-10k folder with absent frames (make valset)")
     parser.add_argument("--out", type=Path, required=True, help="model stem, e.g. tracker/models/bobby2_pi")
     parser.add_argument("--int8", action="store_true", help="also write static QDQ int8 graphs")
     parser.add_argument("--calib", type=Path, default=None, help="GOT-10k root for int8 calibration crops")
@@ -200,8 +208,16 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        model, blob = model_from_checkpoint(args.checkpoint)
-        extra = provenance(blob, args.checkpoint, model)
+        checkpoint = args.checkpoint
+        if checkpoint is None:
+            from tracker.training.select import select_checkpoint
+
+            if args.valset is None:
+                raise ExportError("--select-from needs --valset <folder with absent frames> (make valset)")
+            checkpoint = select_checkpoint(args.select_from, args.valset)
+            print(f"selected: {checkpoint} (scores in {args.select_from / 'selection.json'})")
+        model, blob = model_from_checkpoint(checkpoint)
+        extra = provenance(blob, checkpoint, model)
         ex_path, tr_path, spec = export_fp32(model, args.out, extra)
         print(f"fp32: {ex_path} {tr_path}")
         if args.int8:
