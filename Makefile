@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 SHARED  ?= ../shared
 OUT     ?= out
 
-.PHONY: demo test lint typecheck unit bench train valset testset install clean peers-opencv sysdeps
+.PHONY: demo test lint typecheck unit bench train model valset testset install clean peers-opencv sysdeps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -62,11 +62,15 @@ test: sysdeps lint typecheck unit
 bench: $(STAMP)
 	$(BIN)/tu3-follow bench --dataset $(SHARED)/data/sot --trackers bobby2,bobby2-int8,nano,csrt --json $(OUT)/bench.json
 
-# The shipped bobby2_pi recipe (tracker/models/MODEL_CARD.md): train with snapshots, then score each
-# snapshot's export on the validation cut-away set (make valset) and keep the best F.
+# The shipped bobby2_pi recipe (tracker/models/MODEL_CARD.md): train with snapshots, then `make model`.
 train: $(STAMP)
 	$(BIN)/tu3-follow train --config pi --data $(SHARED)/data/sot --extra $(SHARED)/data/sot_extra --out runs/pi191 \
 		--minutes 16 --seed 0 --search-size 191 --fusion mean --validate-minutes 1.5 --keep-snapshots
+
+# Score every snapshot of `make train` with the runtime on the validation cut-away set, ship the best F.
+model: $(STAMP) valset
+	$(BIN)/tu3-follow export --select-from runs/pi191 --valset runs/valset --out tracker/models/bobby2_pi \
+		--int8 --calib $(SHARED)/data/sot
 
 valset: $(STAMP)
 	$(BIN)/tu3-follow testset --split validation --source $(SHARED)/data/sot --out runs/valset
