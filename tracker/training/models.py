@@ -2,10 +2,11 @@
 
 `pi`: NanoTrack v2's backbone and BAN head (pretrained, see backbone.py) with BOBBY2's exemplar buffer.
 Each of the β buffered exemplars is correlated with the scene by NanoTrack's own pixel-wise
-correlation; a learned, masked per-location softmax over the β correlation maps fuses them; the fused
-maps go through NanoTrack's towers once. The fusion's last layer starts at zero, so a buffer of one
-exemplar (or of identical exemplars) reproduces NanoTrack exactly. A small objectness head reads the
-cls tower (pooled) and the response-map statistics and says whether the target is in the scene.
+correlation; the β correlation maps are fused (`ModelConfig.fusion`: the masked mean over the valid
+slots, which ships, or a learned masked per-location softmax, per branch or shared by both, whose last
+layer starts at zero); the fused maps go through NanoTrack's towers once. A buffer of one exemplar (or
+of identical exemplars) reproduces NanoTrack exactly with every fusion. A small objectness head reads
+the cls tower (pooled) and the response-map statistics and says whether the target is in the scene.
 
 `paper`: AlexNet conv features shared by scene and exemplars, channel concatenation, 1x1 mixing conv,
 FC 9216-2000-500-6 (box x1, y1, x2, y2 in scene-crop pixels + 2 objectness logits).
