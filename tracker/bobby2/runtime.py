@@ -53,7 +53,8 @@ class ModelFileError(TrackerError):
     """A BOBBY2 ONNX file is malformed or breaks the contract of tracker/model_io.py; the message names it."""
 
 
-def _session_options(threads: int) -> ort.SessionOptions:
+def session_options(threads: int) -> ort.SessionOptions:
+    """The project's onnxruntime options: `threads` intra-op threads, sequential, no spinning."""
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
     so.inter_op_num_threads = 1
@@ -69,7 +70,7 @@ def _open_session(path: Path, threads: int) -> ort.InferenceSession:
     if not path.is_file():
         raise TrackerUnavailable(f"BOBBY2 model file {path} is missing; {EXPORT_HINT}")
     try:
-        return ort.InferenceSession(str(path), _session_options(threads), providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own untyped errors for a broken file
         raise ModelFileError(f"{path}: onnxruntime cannot load it: {exc}") from exc
 
@@ -449,7 +450,7 @@ class Bobby2Tracker:
         """Centre and side (frame pixels) of this frame's search crop."""
         p, spec = self.params, self.spec
         w, h = self._size
-        side = context_side(w, h, self.context) * spec.search_size / spec.exemplar_size
+        side = self._normal_side()
         center = self._center
         if self._lost > 0 and self.gate.candidate is not None:
             # Look again, closer, at the detection being confirmed: half the window it was seen in,
@@ -475,6 +476,10 @@ class Bobby2Tracker:
                 self._scan += 1
                 center = grid[self._scan % len(grid)]
         return center, side
+
+    def _normal_side(self) -> float:
+        """Side (frame pixels) of the search window around the belief when the target is locked."""
+        return context_side(self._size[0], self._size[1], self.context) * self.spec.search_size / self.spec.exemplar_size
 
     @staticmethod
     def _inside(center: tuple[float, float], side: float, W: int, H: int) -> tuple[float, float]:
@@ -503,7 +508,7 @@ class Bobby2Tracker:
         t0 = self._timer()
         confirming = self._lost > 0 and self.gate.candidate is not None  # window centred on a candidate
         center, side = self._search_window(W, H)
-        normal_side = context_side(self._size[0], self._size[1], self.context) * X / spec.exemplar_size
+        normal_side = self._normal_side()
         self.search_center, self.search_side = center, side
         _, scale = crop_square(frame, center, side, X, self._pad, out=self._xcrop)
         t1 = self._timer()

@@ -182,6 +182,8 @@ class FeatureExtractor:
     def __init__(self, backbone: torch.nn.Module, work_dir: Path, threads: int = 1) -> None:
         import onnxruntime as ort
 
+        from tracker.bobby2.runtime import session_options
+
         work_dir.mkdir(parents=True, exist_ok=True)
         path = work_dir / "backbone_features.onnx"
         dummy = torch.zeros(1, 3, 255, 255)
@@ -197,12 +199,7 @@ class FeatureExtractor:
                 output_names=["f"],
                 dynamic_axes={"x": {0: "n", 2: "h", 3: "w"}, "f": {0: "n", 2: "fh", 3: "fw"}},
             )
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads
-        opts.inter_op_num_threads = 1
-        # Spinning worker threads starve everything else on a shared 2-core machine.
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self._session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        self._session = ort.InferenceSession(str(path), session_options(threads), providers=["CPUExecutionProvider"])
 
     def __call__(self, batch: np.ndarray) -> np.ndarray:
         out = self._session.run(None, {"x": batch})[0]

@@ -222,10 +222,9 @@ def crops_from(spec: ModelSpec, sequences: Sequence[object], count: int, seed: i
 def _session(path: Path) -> ort.InferenceSession:
     import onnxruntime as ort
 
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.log_severity_level = 3
-    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    from tracker.bobby2.runtime import session_options
+
+    return ort.InferenceSession(str(path), session_options(1), providers=["CPUExecutionProvider"])
 
 
 def buffers(exemplar: Path, crops: CropSet) -> np.ndarray:
