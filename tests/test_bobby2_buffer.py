@@ -102,6 +102,29 @@ def test_active_slots_limit_the_fifo():
     assert buf.zmask.tolist() == [[1, 1, 1, 0]]
 
 
+def test_two_pinned_slots_weigh_the_init_exemplar_half_and_refreshes_rotate_behind_them():
+    buf = ExemplarBuffer(4, SHAPE, xi=1, pinned=2)
+    buf.reset(feat(1))
+    assert slot_values(buf) == [1, 1, 0, 0] and buf.filled == 2
+    history = []
+    for v in (2, 3, 4):
+        buf.push(feat(v))
+        history.append(slot_values(buf))
+    assert history == [[1, 1, 2, 0], [1, 1, 3, 2], [1, 1, 4, 3]]
+    assert buf.zmask.tolist() == [[1, 1, 1, 1]]
+    # every slot pinned: nothing to refresh
+    full = ExemplarBuffer(2, SHAPE, xi=1, pinned=2)
+    full.reset(feat(5))
+    full.tick()
+    assert not full.refresh_due()
+    full.push(feat(6))
+    assert slot_values(full) == [5, 5]
+    with pytest.raises(BufferError, match="pinned"):
+        ExemplarBuffer(4, SHAPE, active=2, pinned=3)
+    with pytest.raises(BufferError, match="pinned"):
+        ExemplarBuffer(4, SHAPE, pinned=0)
+
+
 def test_set_slot_for_experiments():
     buf = ExemplarBuffer(4, SHAPE)
     buf.reset(feat(1))

@@ -255,7 +255,7 @@ def test_redetection_widens_then_relocks(toy_dir):
 
 
 def test_refresh_only_from_confident_frames_and_real_fifo(toy_dir):
-    t = make(toy_dir, xi=3)
+    t = make(toy_dir, xi=3, anchor_slots=1)  # the paper's layout: slot 0 pinned, three rotating
     c = (320.0, 240.0)
     t.init(scene(c), box_of(c))
     init_feat = t.buffer.zbuf[0, 0].copy()
@@ -289,7 +289,8 @@ def test_frame_counter_and_buffer_reset_between_sequences(toy_dir):
     assert t.buffer.refresh_count == 1 and t.buffer.frames_since_refresh == 2 and t.frame_index == 6
     d = (400.0, 300.0)
     t.init(scene(d, size=(60, 50)), box_of(d, (60, 50)))  # a new sequence
-    assert t.frame_index == 0 and t.buffer.filled == 1 and t.buffer.refresh_count == 0
+    # the init exemplar fills the anchor slots (2 by default) and nothing else
+    assert t.frame_index == 0 and t.buffer.filled == t.params.anchor_slots == 2 and t.buffer.refresh_count == 0
     counts = []
     for _ in range(4):
         t.update(scene(d, size=(60, 50)))

@@ -24,9 +24,15 @@ class ExemplarBuffer:
     """β slots of exemplar features plus the refresh cadence counter."""
 
     def __init__(
-        self, beta: int, feature_shape: tuple[int, int, int], xi: int = 10, active: int | None = None
+        self,
+        beta: int,
+        feature_shape: tuple[int, int, int],
+        xi: int = 10,
+        active: int | None = None,
+        pinned: int = 1,
     ) -> None:
-        """`beta` slots as the model expects; only the first `active` (default all) are ever filled."""
+        """`beta` slots as the model expects; only the first `active` (default all) are ever filled;
+        the first `pinned` of them hold the init exemplar for good (its weight in a mean fusion)."""
         if beta < 1:
             raise BufferError(f"buffer needs at least one slot, got beta={beta}")
         active = beta if active is None else active
@@ -36,10 +42,13 @@ class ExemplarBuffer:
             raise BufferError(f"feature_shape must be (C, h, w) with positive sizes, got {feature_shape!r}")
         if xi < 0:
             raise BufferError(f"refresh interval xi must be >= 0, got {xi}")
+        if not 1 <= pinned <= active:
+            raise BufferError(f"pinned slots must be in 1..{active} (the active slots), got {pinned}")
         self.beta = beta
         self.active = active
         self.feature_shape = tuple(feature_shape)
         self.xi = xi
+        self.pinned = pinned
         self.zbuf = np.zeros((1, beta, *feature_shape), np.float32)
         self.zmask = np.zeros((1, beta), np.float32)
         self._since_refresh = 0
@@ -65,30 +74,30 @@ class ExemplarBuffer:
 
     # --------------------------------------------------------------- updates
     def reset(self, first: np.ndarray) -> None:
-        """Start a sequence: slot 0 = the init exemplar, every other slot empty, counters zero."""
+        """Start a sequence: the pinned slots = the init exemplar, every other slot empty, counters zero."""
         f = self._check(first)
         self.zbuf.fill(0.0)
         self.zmask.fill(0.0)
-        self.zbuf[0, 0] = f
-        self.zmask[0, 0] = 1.0
+        self.zbuf[0, : self.pinned] = f
+        self.zmask[0, : self.pinned] = 1.0
         self._since_refresh = 0
         self.refresh_count = 0
 
     def push(self, feature: np.ndarray) -> None:
-        """FIFO insert into slots 1..β-1 (newest in slot 1); slot 0 stays pinned.
+        """FIFO insert into the slots after the pinned ones (newest first); the pinned slots stay.
 
-        With one active slot there is nothing to refresh and the call only restarts the cadence counter.
+        With no unpinned active slot there is nothing to refresh and the call only restarts the cadence counter.
         """
         f = self._check(feature)
         if self.zmask[0, 0] == 0.0:
             raise BufferError("push() before reset(): the buffer has no init exemplar")
-        n = self.active
-        if n > 1:
+        n, p = self.active, self.pinned
+        if n > p:
             # A real shift, oldest last: numpy copies overlapping slices through a temporary.
-            self.zbuf[0, 2:n] = self.zbuf[0, 1 : n - 1]
-            self.zmask[0, 2:n] = self.zmask[0, 1 : n - 1]
-            self.zbuf[0, 1] = f
-            self.zmask[0, 1] = 1.0
+            self.zbuf[0, p + 1 : n] = self.zbuf[0, p : n - 1]
+            self.zmask[0, p + 1 : n] = self.zmask[0, p : n - 1]
+            self.zbuf[0, p] = f
+            self.zmask[0, p] = 1.0
         self._since_refresh = 0
         self.refresh_count += 1
 
@@ -115,4 +124,4 @@ class ExemplarBuffer:
         It stays True until a confident frame actually refreshes the buffer, so an unconfident
         ξ-th frame postpones the refresh instead of skipping a whole interval.
         """
-        return self.xi > 0 and self.active > 1 and self._since_refresh >= self.xi
+        return self.xi > 0 and self.active > self.pinned and self._since_refresh >= self.xi

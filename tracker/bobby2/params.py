@@ -35,6 +35,16 @@ class Bobby2Params:
     """Refresh interval ξ: a new exemplar is considered after this many tracked frames; 0 = never refresh."""
     beta_max: int | None = None
     """Buffer slots β_max actually used; None = the model's β. May be smaller than the model's, never larger."""
+    anchor_slots: int = 2
+    """Buffer slots that hold the operator's init exemplar for good (1..β_max); refreshes rotate
+    through the rest. The shipped fusion is a mean over the filled slots, so this is the weight of
+    the one view known to be the target: 2 of 4 here (1 = the paper's pinned slot 0, 1 of 4).
+    Measured (issue 13) on the 33 non-test clips, confidently-wrong frames (wrong_lock): 1 slot
+    0.043, never refreshing (xi=0) 0.034, 2 slots 0.015, 3 slots 0.017; validation AO 0.683, 0.672,
+    0.684, 0.671. A refreshed view taken around a box that has begun to slide onto a neighbour
+    (otb_Bolt's runners, group1_3's walkers) outvoted the operator's 3 to 1 and dragged the map
+    after the neighbour; at 2 of 4 it cannot, while car16_1 keeps what refreshing gives it (0.620
+    vs 0.491 never refreshed)."""
     refresh_obj_threshold: float = 0.8
     """Refresh only from a frame whose objectness is at least this (the paper's confident frames)."""
     refresh_peak_threshold: float = 0.5
@@ -150,6 +160,10 @@ class Bobby2Params:
             raise bad("eta", "must be >= 2, or 0/None for off (eta=1 would drop every frame)")
         if self.drop_budget_ms is not None and not (self.drop_budget_ms >= 0 and math.isfinite(self.drop_budget_ms)):
             raise bad("drop_budget_ms", "must be a finite number >= 0 or None")
+        if self.anchor_slots < 1:
+            raise bad("anchor_slots", "must be >= 1 (slot 0 always holds the init exemplar)")
+        if self.beta_max is not None and self.anchor_slots > self.beta_max:
+            raise bad("anchor_slots", f"must be <= beta_max ({self.beta_max})")
         if self.max_consecutive_drops < 1:
             raise bad("max_consecutive_drops", "must be >= 1")
         for name in (

@@ -293,7 +293,9 @@ class Bobby2Tracker:
         if beta > spec.beta:
             raise TrackerError(f"Bobby2Params.beta_max={beta} exceeds the model's beta={spec.beta} ({self.track_path})")
         self.context = params.context_amount if params.context_amount is not None else spec.context_amount
-        self.buffer = ExemplarBuffer(spec.beta, spec.feature_shape, xi=params.xi, active=beta)
+        if params.anchor_slots > beta:
+            raise TrackerError(f"Bobby2Params.anchor_slots={params.anchor_slots} exceeds the buffer's {beta} slots ({self.track_path})")
+        self.buffer = ExemplarBuffer(spec.beta, spec.feature_shape, xi=params.xi, active=beta, pinned=params.anchor_slots)
         self._decoder = (
             MapDecoder(
                 spec.score_size,
