@@ -18,10 +18,10 @@ from typing import Any
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from loopback import free_port, mavlink_peer, recv_match
+from loopback import mavlink_peer, recv_match
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_command_rules import HOSTILE, command_like
-from test_gcs_ui import TOKEN, ScriptedVehicle, live_state
+from test_gcs_ui import TOKEN, ScriptedVehicle, live_state, running_vehicle
 from test_gcs_ui import _ui as make_ui
 from test_safety import H, Rig, W, make_rig
 from test_telemetry import ZRig, make_zrig
@@ -166,12 +166,7 @@ def test_fuzz_mavlink_parameters_are_acked_and_accepted_boxes_obey_the_minimum(
 
 
 # ------------------------------------------------------------------------------------------- gcs ui
-@pytest.fixture
-def vehicle() -> Iterator[ScriptedVehicle]:
-    v = ScriptedVehicle("tu3-test", free_port())
-    v.start()
-    yield v
-    v.stop()
+vehicle = pytest.fixture(running_vehicle, name="vehicle")
 
 
 @pytest.fixture

@@ -191,12 +191,18 @@ class ScriptedVehicle:
 # ------------------------------------------------------------------------------ fixtures
 
 
-@pytest.fixture
-def vehicle() -> Iterator[ScriptedVehicle]:
+def running_vehicle() -> Iterator[ScriptedVehicle]:
+    """A started ScriptedVehicle on a free loopback port, stopped afterwards: the `vehicle` fixture
+    here and in test_command_paths."""
     v = ScriptedVehicle("tu3-test", free_port())
     v.start()
-    yield v
-    v.stop()
+    try:
+        yield v
+    finally:
+        v.stop()
+
+
+vehicle = pytest.fixture(running_vehicle, name="vehicle")
 
 
 def _ui(vehicle: ScriptedVehicle, **kw: Any) -> Iterator[GcsUi]:
