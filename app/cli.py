@@ -26,7 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("app.service", "run the follow service on the vehicle (camera, tracker, link)"),
     "sim": ("sim_harness.cli", "fly the app against the mock vehicle on footage or a procedural scene"),
     "replay": ("app.replay", "re-run a recorded flight through tracker, smoother and controller"),
-    "eval": ("tracker.evaluation", "score trackers on annotated footage (GOT-10k, OTB, UAV123, LaSOT layouts)"),
+    "eval": ("tracker.eval_cli", "score trackers on annotated footage (GOT-10k, OTB, UAV123, LaSOT layouts)"),
     "dataset": ("sim_harness.dataset_cli", "render the project's own tracking clips, or convert a downloaded public set"),
     "testset": ("tracker.testset", "build the held-out BOBBY2 test set (test videos + cut-away copies with absent frames)"),
     "soak": ("sim_harness.soak", "the real run service on footage against the mock vehicle: RSS, latency, setpoints/s (JSON)"),

@@ -42,7 +42,9 @@ HELP: dict[str, tuple[str, str]] = {
         "rates at overlap 0.5 and 0.75, precision at 20 px, how often it says 'present' and 'gone'\n"
         "correctly (TPR, TNR), the long-term F-score, and time per frame in ms. Without --dataset it\n"
         "uses ../shared/data/sot, or the project's own rendered clips when ../shared is not there.",
-        "tu3-follow eval --trackers bobby2,csrt --report out/eval.json --plot out/success.png",
+        "tu3-follow eval --trackers bobby2,csrt --report out/eval.json --plot out/success.png\n"
+        "  tu3-follow eval --dataset ../shared/data/sot --dataset ../shared/data/sot_more --split dev "
+        "--trackers bobby2 --set anchor_slots=1 --report out/dev.json",
     ),
     "dataset": (
         "Make annotated tracking footage in the layout the other commands read. 'render' draws clips\n"

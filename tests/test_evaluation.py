@@ -240,3 +240,35 @@ def test_eval_runs_bobby2_on_another_model_stem(tmp_path: Path, capsys: pytest.C
     assert copy["trackers"]["bobby2"]["AO"] == shipped["trackers"]["bobby2"]["AO"] > 0.3
     assert copy["config"]["bobby2_model"] == str(stem)
     assert "bobby2" in bad["skipped"] and "nope" in bad["skipped"]["bobby2"]
+
+
+def test_eval_pools_datasets_keeps_one_split_and_runs_bobby2_with_changed_parameters(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--dataset twice, --split by the project's fixed split of videos, --set for the bobby2 names."""
+    from tests.test_datasets import make_got10k_seq
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for root, names in ((a, ("person12_1", "some_training_clip")), (b, ("otb_Human3", "car16_1"))):
+        for name in names:
+            make_got10k_seq(root, name, n=5)
+    report = tmp_path / "r.json"
+    base = ["eval", "--dataset", str(a), "--dataset", str(b), "--trackers", "null", "--report", str(report), "--no-progress"]
+    assert main([*base, "--split", "validation"]) == 0
+    assert json.loads(report.read_text())["sequences"] == ["person12_1", "car16_1"]
+    assert main([*base, "--split", "dev"]) == 0
+    assert json.loads(report.read_text())["sequences"] == ["person12_1", "some_training_clip", "car16_1"]
+    assert main([*base, "--split", "test"]) == 0
+    assert json.loads(report.read_text())["sequences"] == ["otb_Human3"]
+    # bobby2 with one of its parameters changed: the report says which; a bad key or value stops first
+    shipped = ["eval", "--dataset", str(a), "--trackers", "bobby2", "--report", str(report), "--no-progress"]
+    assert main([*shipped, "--set", "anchor_slots=1", "--max-frames", "3"]) == 0
+    data = json.loads(report.read_text())
+    assert data["config"]["bobby2_params"] == {"anchor_slots": 1} and "bobby2" in data["trackers"]
+    capsys.readouterr()
+    report.unlink()
+    assert main([*shipped, "--set", "anchor_slot=1"]) == 2
+    assert main([*shipped, "--set", "anchor_slots=0"]) == 2
+    err = capsys.readouterr().err
+    assert "'anchor_slot=1'" in err and "anchor_slots=0" in err and "Traceback" not in err
+    assert not report.exists()

@@ -1,4 +1,4 @@
-"""Score trackers on annotated footage (GOT-10k, OTB or UAV123 layout): ``tu3-follow eval``.
+"""Score trackers on annotated footage (GOT-10k, OTB or UAV123 layout); its CLI is tracker/eval_cli.py.
 
 Each tracker is initialised on the first frame where the target is visible with the ground-truth box,
 then updated on every later frame; only ``update()`` is timed (``time.perf_counter``), frame decoding is
@@ -13,11 +13,9 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import logging
 import math
 import platform
-import sys
 import time
 from collections.abc import Callable
 from collections.abc import Sequence as SequenceOf
@@ -29,7 +27,7 @@ import numpy as np
 
 from tracker import metrics
 from tracker.base import Tracker, TrackerError, TrackerUnavailable
-from tracker.datasets import DatasetError, Sequence, default_dataset, open_dataset
+from tracker.datasets import Sequence
 
 log = logging.getLogger(__name__)
 
@@ -220,7 +218,7 @@ def evaluate_many(
         except TrackerUnavailable as exc:
             skipped[tracker_name] = str(exc)
             log.warning("skipping %s: %s", tracker_name, exc)
-        except EvaluationError as exc:
+        except (EvaluationError, TrackerError) as exc:  # TrackerError: e.g. a parameter the model cannot take
             skipped[tracker_name] = f"failed: {exc}"
             log.error("%s failed: %s", tracker_name, exc)
     return results, skipped
@@ -266,10 +264,6 @@ def environment() -> dict[str, str]:
     return env
 
 
-# ---------------------------------------------------------------------------------------------------
-# CLI
-
-
 def positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -278,92 +272,3 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return value
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tracker.datasets import default_help
-    from tracker.registry import TRACKER_NAMES, name_list
-
-    parser.add_argument("--dataset", type=Path, metavar="DIR",
-                        help=f"GOT-10k, OTB, UAV123 or LaSOT folder ({default_help()})")
-    parser.add_argument(
-        "--trackers", type=name_list, default="kcf,csrt,nano", help=f"comma-separated names ({', '.join(TRACKER_NAMES)})"
-    )
-    parser.add_argument("--report", type=Path, required=True, help="write the JSON report here")
-    parser.add_argument("--plot", type=Path, help="write the success plot PNG here")
-    parser.add_argument("--results", type=Path, help="write GOT-10k result files under this folder")
-    parser.add_argument("--threads", type=positive_int, default=1, help="CPU threads per tracker (default 1)")
-    parser.add_argument("--sequences", help="comma-separated sequence names (default: all)")
-    parser.add_argument(
-        "--max-frames", type=positive_int, help="use only the first N frames of each sequence"
-    )
-    parser.add_argument(
-        "--nano-dir",
-        type=Path,
-        help="NanoTrack v2 model folder (default: $TU3_NANOTRACK_DIR or ../shared/peers/nanotrack/v2)",
-    )
-    parser.add_argument(
-        "--bobby2-model",
-        type=Path,
-        help="model stem the bobby2 names run instead of the shipped one (e.g. an exported checkpoint)",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def run(args: argparse.Namespace) -> int:
-    from tracker.plots import PlotError, success_plot
-    from tracker.registry import build_tracker, parse_names
-
-    names = parse_names(args.trackers)
-    if not names:
-        print("eval: --trackers is empty", file=sys.stderr)
-        return 2
-    wanted = parse_names(args.sequences, lower=False) if args.sequences else None
-    try:
-        if args.dataset is None:
-            args.dataset = default_dataset()
-        sequences = open_dataset(args.dataset, wanted)
-    except DatasetError as exc:
-        print(f"eval: {exc}", file=sys.stderr)
-        return 2
-    results, skipped = evaluate_many(
-        names,
-        sequences,
-        build=lambda n: build_tracker(
-            n, threads=args.threads, nano_dir=args.nano_dir, bobby2_model=getattr(args, "bobby2_model", None)
-        ),
-        max_frames=args.max_frames,
-        results_dir=args.results,
-        progress=not args.no_progress,
-    )
-    report = {
-        "trackers": results,
-        "skipped": skipped,
-        "dataset": str(Path(args.dataset).resolve()),
-        "sequences": [s.name for s in sequences],
-        "config": {
-            "threads": args.threads,
-            "max_frames": args.max_frames,
-            "nano_dir": str(args.nano_dir) if args.nano_dir else None,
-            "bobby2_model": str(args.bobby2_model) if getattr(args, "bobby2_model", None) else None,
-            "protocol": "GOT-10k: init on first visible frame, init frame and absent frames excluded, "
-            "frames pooled, boxes clipped to the image, only update() timed",
-        },
-        "environment": environment(),
-    }
-    args.report.parent.mkdir(parents=True, exist_ok=True)
-    args.report.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
-    print(format_table(results, skipped))
-    print(f"report: {args.report}")
-    if args.plot:
-        try:
-            success_plot(
-                {n: r["curve"] for n, r in results.items()},
-                args.plot,
-                title=f"Success plot: {Path(args.dataset).name} ({len(sequences)} sequences)",
-            )
-            print(f"plot: {args.plot}")
-        except PlotError as exc:
-            print(f"eval: {exc}", file=sys.stderr)
-            return 1
-    return 0 if results else 1

@@ -167,34 +167,14 @@ class ExperimentSetup:
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """``key=value`` strings -> Bobby2Params overrides, typed from the field defaults; errors name the key."""
-    from tracker.bobby2 import Bobby2Params
+    """``--set key=value`` -> Bobby2Params overrides (model, threads, xi and eta have their own flags)."""
+    from tracker.bobby2 import Bobby2ParamsError
+    from tracker.bobby2.params import parse_overrides as parse
 
-    known = {f.name: f for f in dataclasses.fields(Bobby2Params)}
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or key not in known or key in ("model", "threads", "xi", "eta"):
-            raise ExperimentError(
-                f"--set {item!r}: expected key=value with key one of "
-                f"{', '.join(k for k in known if k not in ('model', 'threads', 'xi', 'eta'))}"
-            )
-        text = text.strip()
-        try:
-            if str(known[key].type).startswith("bool"):
-                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                    raise ValueError(text)
-                out[key] = text.lower() in ("true", "1", "yes")
-            elif text.lower() in ("none", "off"):
-                out[key] = None
-            elif str(known[key].type).startswith("int"):  # annotations are strings here
-                out[key] = int(text)
-            else:
-                out[key] = float(text)
-        except ValueError as exc:
-            raise ExperimentError(f"--set {item!r}: {text!r} is not a number (or true/false for a switch)") from exc
-    return out
+    try:
+        return parse(items, reserved=("model", "threads", "xi", "eta"))
+    except Bobby2ParamsError as exc:
+        raise ExperimentError(str(exc)) from exc
 
 
 def sr_at(curve: list[float | None], threshold: float) -> float | None:

@@ -11,7 +11,9 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from tracker.base import NullTracker, Tracker, TrackerUnavailable
 
@@ -77,12 +79,18 @@ def set_opencv_threads(threads: int) -> None:
 
 
 def build_tracker(
-    name: str, *, threads: int = 1, nano_dir: Path | None = None, bobby2_model: Path | None = None
+    name: str,
+    *,
+    threads: int = 1,
+    nano_dir: Path | None = None,
+    bobby2_model: Path | None = None,
+    bobby2_params: Mapping[str, Any] | None = None,
 ) -> Tracker:
     """Build the tracker called `name` (see `TRACKER_NAMES`) using `threads` CPU threads.
 
     `bobby2_model`: a model stem (``<stem>.exemplar.onnx`` + ``<stem>.track.onnx``) that the BOBBY2
     names run instead of the shipped one, e.g. a training checkpoint's export being compared.
+    `bobby2_params`: Bobby2Params fields the BOBBY2 names run with (e.g. ``{"anchor_slots": 1}``).
     """
     key = name.strip().lower()
     if threads < 1:
@@ -104,11 +112,11 @@ def build_tracker(
 
         return build_siamfc(key, threads=threads)
     if key in BOBBY2_NAMES:
-        return _build_bobby2(key, threads, bobby2_model)
+        return _build_bobby2(key, threads, bobby2_model, bobby2_params or {})
     raise TrackerUnavailable(f"{name}: unknown tracker (known: {', '.join(TRACKER_NAMES)})")
 
 
-def _build_bobby2(variant: str, threads: int, model: Path | None = None) -> Tracker:
+def _build_bobby2(variant: str, threads: int, model: Path | None = None, overrides: Mapping[str, Any] | None = None) -> Tracker:
     try:
         module = importlib.import_module("tracker.bobby2")
     except ModuleNotFoundError as exc:
@@ -118,13 +126,14 @@ def _build_bobby2(variant: str, threads: int, model: Path | None = None) -> Trac
     build = getattr(module, "build_bobby2", None)
     if build is None:
         raise TrackerUnavailable(f"{variant}: tracker.bobby2 has no build_bobby2() yet")
-    if model is None:
-        tracker: Tracker = build(variant, threads=threads)
-        return tracker
     from tracker.bobby2 import Bobby2Params
 
+    extra = dict(overrides or {})
+    if model is None:
+        tracker: Tracker = build(variant, threads=threads, params=Bobby2Params(**extra))
+        return tracker
     stem = Path(model)
     if variant == "bobby2-int8" and not stem.name.endswith("-int8"):
         stem = stem.with_name(stem.name + "-int8")  # <stem> names an export: fp32 and -int8 side by side
-    custom: Tracker = build(variant, threads=threads, params=Bobby2Params(model=stem))
+    custom: Tracker = build(variant, threads=threads, params=Bobby2Params(model=stem, **extra))
     return custom

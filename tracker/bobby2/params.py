@@ -10,8 +10,10 @@ DaSiamRPN-style widening search when the target is lost).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from tracker.base import TrackerError
 
@@ -221,3 +223,34 @@ class Bobby2Params:
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
+
+
+def parse_overrides(items: Iterable[str], reserved: tuple[str, ...] = ("model", "threads")) -> dict[str, Any]:
+    """``key=value`` strings (the CLIs' ``--set``) -> Bobby2Params overrides, typed from the fields.
+
+    `reserved` fields have flags of their own and are refused here. The values are not range-checked
+    (Bobby2Params does that when it is built); errors name the item and say what would be valid.
+    """
+    known = {f.name: f for f in fields(Bobby2Params) if f.name not in reserved}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in known:
+            raise Bobby2ParamsError(f"--set {item!r}: expected key=value with key one of {', '.join(known)}")
+        text = text.strip()
+        kind = str(known[key].type)  # annotations are strings here (from __future__ import annotations)
+        try:
+            if kind.startswith("bool"):
+                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError(text)
+                out[key] = text.lower() in ("true", "1", "yes")
+            elif text.lower() in ("none", "off"):
+                out[key] = None
+            elif kind.startswith("int"):
+                out[key] = int(text)
+            else:
+                out[key] = float(text)
+        except ValueError as exc:
+            raise Bobby2ParamsError(f"--set {item!r}: {text!r} is not a number (or true/false for a switch)") from exc
+    return out
