@@ -322,6 +322,45 @@ def test_round_builder_plans_positives_negatives_and_buffers() -> None:
     np.testing.assert_array_equal(both.batch(torch.tensor([30]))[1].numpy(), rnd.batch(torch.tensor([6]))[1].numpy())
 
 
+def test_scene_windows_are_the_features_and_boxes_of_shifted_crops() -> None:
+    """Paper config: a window of a big scene crop's SiamFC features is exactly the features of the
+    127 crop at that shift (no padding, stride 8), and its box label is the target in that crop."""
+    from tracker.crop import box_to_crop
+    from tracker.training.siamfc_net import SiamFCAlexNet
+
+    seqs = _tiny_synthetic(3, seed=5, length=30)
+    torch.manual_seed(0)
+    net = SiamFCAlexNet().eval()
+
+    def features(batch: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return net(torch.from_numpy(batch)).numpy()
+
+    cfg = SampleConfig(exemplar_size=127, search_size=127, scene_windows=6, colour_gain=0.0, colour_bias=0.0, gray_prob=0.0)
+    builder = RoundBuilder(seqs, [], features, cfg)  # type: ignore[arg-type]
+    scenes, bank, slots, boxes, present = builder.plan(40, seed=3)
+    assert 0.15 < 1 - present.mean() < 0.5 and (slots[:, 0] >= 0).all()
+    big = [c for c in scenes if c.windows]
+    assert big and all(c.size == 127 + 2 * 5 * 8 for c in big)
+    rnd = builder.build(40, seed=3, progress=False)
+    assert tuple(rnd.xf.shape[1:]) == (256, 6, 6)
+    shifts = set()
+    for c in big[:2]:
+        frame = seqs[c.seq].read_frame(c.frame)
+        pad = tuple(float(v) for v in cv2.mean(frame)[:3])
+        scale = c.size / c.side
+        for sample, col, row in c.windows:
+            center = (c.cx + 8 * (col - 5) / scale, c.cy + 8 * (row - 5) / scale)
+            crop, _ = crop_square(frame, center, c.side * 127 / c.size, 127, pad_color=pad)  # type: ignore[arg-type]
+            direct = features(np.ascontiguousarray(crop.transpose(2, 0, 1)[None], np.float32))[0]
+            window = rnd.xf[sample].float().numpy()
+            assert np.abs(window - direct).max() <= 2e-3 * np.abs(direct).max() + 1e-2  # float16 storage
+            bx, by, bw, bh = box_to_crop(tuple(seqs[c.seq].boxes[c.frame]), center, scale, 127)
+            np.testing.assert_allclose(rnd.box[sample].numpy(), (bx, by, bx + bw, by + bh), atol=1e-3)
+            shifts.add((col, row))
+    assert len(shifts) > 1  # the windows are at different shifts
+
+
 def test_split_keeps_validation_and_test_videos_out_of_training(sot_dir: Path) -> None:
     extra = shared_path("data", "sot_extra")
     train, val = load_sequences(sot_dir, extra)

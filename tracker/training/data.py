@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import defaultdict
+from collections.abc import Callable
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,6 +70,16 @@ class SampleConfig:
     gray_prob: float = 0.05
     background_pool: int = 512  # background patches per round, shared by the distractor slots
     exemplar_snap: int = 3  # exemplar frames rounded down to multiples of this (fewer crops per round)
+    # Scene windows (paper config, SiamFC's AlexNet: no padding, stride 8, so a feature window of a larger
+    # crop is exactly the features of a smaller crop inside it). scene_windows > 1: each positive frame is
+    # cut once as a (search_size + 2 * window_margin * window_stride)-px crop and yields that many positive
+    # samples, each a window at a different shift (the shift drawn from shift_sigma, in whole feature cells
+    # plus a sub-cell jitter of the big crop's centre), all sharing one set of exemplar slots; the frame
+    # also gives round(scene_windows * negative_fraction / (1 - negative_fraction)) negatives on the same
+    # slots. 1 = one crop per sample (the pi config: NanoTrack's padded convs make windows inexact).
+    scene_windows: int = 1
+    window_margin: int = 5  # feature cells each side of the centred window (5 x 8 px = 39 % of 127)
+    window_stride: int = 8  # the backbone's total stride in crop pixels
 
 
 # -----------------------------------------------------------------------------------------------------
@@ -221,6 +232,7 @@ class _Crop:
     size: int
     key: int  # output slot: scene index (search crops) or bank index (exemplar crops)
     scene: bool = False  # a search crop (the paper config cuts both kinds at the same size)
+    windows: tuple[tuple[int, int, int], ...] = ()  # big scene crop: (sample, column, row) feature windows
 
 
 class RoundBuilder:
@@ -270,6 +282,7 @@ class RoundBuilder:
     def plan(self, n: int, seed: int) -> tuple[list[_Crop], list[_Crop], np.ndarray, np.ndarray, np.ndarray]:
         """(scene crops, bank crops, slots [n,β], boxes [n,4], present [n]) for one round."""
         cfg = self.cfg
+        windowed = cfg.scene_windows > 1
         rng = np.random.default_rng(seed)
         X, Z = cfg.search_size, cfg.exemplar_size
         scenes: list[_Crop] = []
@@ -303,30 +316,9 @@ class RoundBuilder:
             pool.append(len(bank) - 1)
             return len(bank) - 1
 
-        i = 0
-        while i < n:
-            s = int(rng.choice(len(self.sequences), p=self._seq_p))
-            pres = self._present[s]
-            t = int(rng.integers(1, len(self.sequences[s].absent)))
-            ref = self._last_present(s, t - 1)
-            if ref < 0:
-                continue
-            negative = bool(rng.random() < cfg.negative_fraction) or bool(self.sequences[s].absent[t])
-            side_ref = self._target_side(s, ref)
-            s_x = side_ref * X / Z
-            if not negative:
-                x, y, w, h = (float(v) for v in self.sequences[s].boxes[t])
-                s_x = self._target_side(s, t) * X / Z * math.exp(rng.uniform(-cfg.scale_jitter, cfg.scale_jitter))
-                dx, dy = np.clip(rng.normal(0, cfg.shift_sigma, 2), -2.5 * cfg.shift_sigma, 2.5 * cfg.shift_sigma) * s_x
-                center = (x + w / 2 - dx, y + h / 2 - dy)
-                bx, by, bw, bh = box_to_crop((x, y, w, h), center, X / s_x, X)
-                boxes[i] = (bx, by, bx + bw, by + bh)
-                present[i] = 1.0
-                scenes.append(_Crop(s, t, center[0], center[1], s_x, X, i, scene=True))
-            else:
-                scenes.append(self._negative_crop(rng, s, t, ref, s_x, i))
+        def fill_slots(i: int, s: int, t: int, d: int, side_ref: float) -> None:
             # exemplar slots: t-d, t-d-ξ, ...; slot 0 often the pinned first exemplar
-            d = int(rng.integers(1, cfg.xi + 1))
+            pres = self._present[s]
             for k in range(cfg.beta):
                 f = t - d - k * cfg.xi
                 f = self._last_present(s, f - f % cfg.exemplar_snap if f >= 0 else f)
@@ -348,8 +340,97 @@ class RoundBuilder:
             if rng.random() < cfg.empty_prob and others:
                 for k in rng.permutation(others)[: int(rng.integers(1, len(others) + 1))]:
                     slots[i, k] = -1
+
+        i = 0
+        while i < n:
+            s = int(rng.choice(len(self.sequences), p=self._seq_p))
+            t = int(rng.integers(1, len(self.sequences[s].absent)))
+            ref = self._last_present(s, t - 1)
+            if ref < 0:
+                continue
+            if windowed:
+                i = self._plan_frame(rng, s, t, ref, i, n, scenes, slots, boxes, present, fill_slots)
+                continue
+            negative = bool(rng.random() < cfg.negative_fraction) or bool(self.sequences[s].absent[t])
+            side_ref = self._target_side(s, ref)
+            s_x = side_ref * X / Z
+            if not negative:
+                x, y, w, h = (float(v) for v in self.sequences[s].boxes[t])
+                s_x = self._target_side(s, t) * X / Z * math.exp(rng.uniform(-cfg.scale_jitter, cfg.scale_jitter))
+                dx, dy = np.clip(rng.normal(0, cfg.shift_sigma, 2), -2.5 * cfg.shift_sigma, 2.5 * cfg.shift_sigma) * s_x
+                center = (x + w / 2 - dx, y + h / 2 - dy)
+                bx, by, bw, bh = box_to_crop((x, y, w, h), center, X / s_x, X)
+                boxes[i] = (bx, by, bx + bw, by + bh)
+                present[i] = 1.0
+                scenes.append(_Crop(s, t, center[0], center[1], s_x, X, i, scene=True))
+            else:
+                scenes.append(self._negative_crop(rng, s, t, ref, s_x, i))
+            fill_slots(i, s, t, int(rng.integers(1, cfg.xi + 1)), side_ref)
             i += 1
         return scenes, bank, slots, boxes, present
+
+    def _plan_frame(
+        self,
+        rng: np.random.Generator,
+        s: int,
+        t: int,
+        ref: int,
+        i: int,
+        n: int,
+        scenes: list[_Crop],
+        slots: np.ndarray,
+        boxes: np.ndarray,
+        present: np.ndarray,
+        fill_slots: Callable[[int, int, int, int, float], None],
+    ) -> int:
+        """Plan the samples of one frame for `scene_windows` (see SampleConfig); returns the next sample index.
+
+        One big scene crop gives up to `scene_windows` positives; the negatives (and every sample of a
+        frame where the target is absent) are single crops. All share the frame's exemplar slots
+        (one draw of d), so the frame's exemplar crops are cut once.
+        """
+        cfg = self.cfg
+        X, Z, M, st = cfg.search_size, cfg.exemplar_size, cfg.window_margin, cfg.window_stride
+        seq = self.sequences[s]
+        side_ref = self._target_side(s, ref)
+        s_x = side_ref * X / Z
+        d = int(rng.integers(1, cfg.xi + 1))
+        ratio = cfg.negative_fraction / max(1.0 - cfg.negative_fraction, 1e-6)
+        k_neg = int(math.floor(cfg.scene_windows * ratio + rng.random()))
+        k_pos = 0 if seq.absent[t] else cfg.scene_windows
+        if k_pos == 0:
+            k_neg = max(k_neg, 1)
+        if k_pos:
+            x, y, w, h = (float(v) for v in seq.boxes[t])
+            s_x = self._target_side(s, t) * X / Z * math.exp(rng.uniform(-cfg.scale_jitter, cfg.scale_jitter))
+            scale = X / s_x  # crop pixels per frame pixel, the same in the big crop and its windows
+            big = X + 2 * M * st
+            # sub-cell jitter of the big crop's centre, so shifts are not only whole cells
+            jx, jy = rng.uniform(-st / 2, st / 2, 2) / scale
+            center = (x + w / 2 + jx, y + h / 2 + jy)
+            bx, by, bw, bh = box_to_crop((x, y, w, h), center, scale, big)
+            windows: list[tuple[int, int, int]] = []
+            limit = 2.5 * cfg.shift_sigma * X
+            for _ in range(k_pos):
+                if i >= n:
+                    break
+                dx, dy = np.clip(rng.normal(0, cfg.shift_sigma * X, 2), -limit, limit)
+                col = int(np.clip(M + round(dx / st), 0, 2 * M))
+                row = int(np.clip(M + round(dy / st), 0, 2 * M))
+                ox, oy = col * st, row * st
+                boxes[i] = (bx - ox, by - oy, bx + bw - ox, by + bh - oy)
+                present[i] = 1.0
+                fill_slots(i, s, t, d, side_ref)
+                windows.append((i, col, row))
+                i += 1
+            scenes.append(_Crop(s, t, center[0], center[1], s_x * big / X, big, windows[0][0], scene=True, windows=tuple(windows)))
+        for _ in range(k_neg):
+            if i >= n:
+                break
+            scenes.append(self._negative_crop(rng, s, t, ref, side_ref * X / Z, i))
+            fill_slots(i, s, t, d, side_ref)
+            i += 1
+        return i
 
     def _frame_hw(self, s: int) -> tuple[int, int]:
         seq = self.sequences[s]
@@ -404,19 +485,31 @@ class RoundBuilder:
             by_frame[(c.seq, c.frame)].append(c)
         xf: torch.Tensor | None = None
         zf: torch.Tensor | None = None
-        pending: dict[bool, list[tuple[_Crop, np.ndarray]]] = defaultdict(list)
+        n_samples = len(boxes)
+        M = self.cfg.window_margin
+        # keyed by (scene?, crop size): a backbone batch holds crops of one size
+        pending: dict[tuple[bool, int], list[tuple[_Crop, np.ndarray]]] = defaultdict(list)
 
-        def flush(scene: bool) -> None:
+        def flush(kind: tuple[bool, int]) -> None:
             nonlocal xf, zf
-            items = pending.pop(scene, [])
+            scene = kind[0]
+            items = pending.pop(kind, [])
             if not items:
                 return
             batch = np.ascontiguousarray(np.stack([a for _, a in items]).transpose(0, 3, 1, 2), np.float32)
             feats = torch.from_numpy(self.backbone(batch)).to(torch.float16)
             if scene:
+                windowed = bool(items[0][0].windows)
                 if xf is None:
-                    xf = torch.zeros((len(scenes), *feats.shape[1:]), dtype=torch.float16)
-                xf[[c.key for c, _ in items]] = feats
+                    side = feats.shape[-1] - (2 * M if windowed else 0)
+                    xf = torch.zeros((n_samples, feats.shape[1], side, side), dtype=torch.float16)
+                if windowed:
+                    side = xf.shape[-1]
+                    for k, (c, _) in enumerate(items):
+                        for sample, col, row in c.windows:
+                            xf[sample] = feats[k, :, row : row + side, col : col + side]
+                else:
+                    xf[[c.key for c, _ in items]] = feats
             else:
                 if zf is None:
                     zf = torch.zeros((len(bank), *feats.shape[1:]), dtype=torch.float16)
@@ -428,9 +521,10 @@ class RoundBuilder:
             pad = tuple(float(v) for v in cv2.mean(frame)[:3])
             for c in by_frame[(s, f)]:
                 crop, _ = crop_square(frame, (c.cx, c.cy), c.side, c.size, pad_color=pad)  # type: ignore[arg-type]
-                pending[c.scene].append((c, crop))
-                if len(pending[c.scene]) >= self.batch_size:
-                    flush(c.scene)
+                kind = (c.scene, c.size)
+                pending[kind].append((c, crop))
+                if len(pending[kind]) >= (self.batch_size if c.size <= self.cfg.search_size else max(self.batch_size // 4, 1)):
+                    flush(kind)
         for kind in list(pending):
             flush(kind)
         if xf is None or zf is None:

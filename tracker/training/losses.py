@@ -21,6 +21,11 @@ class LossConfig:
     loc_weight: float = 1.0
     pos_radius: float = 0.25  # positive ellipse semi-axes as a fraction of box w, h
     neg_radius: float = 0.5
+    # paper: the box term. smoothl1 on crop fractions (scale 1) made the box loss ~1e-3 against
+    # alpha * CE ~ 1-6, so the FC learned objectness and an average box; l1 on coordinates scaled to
+    # 0..10 is GOTURN's choice for the same FC regression (see the paper config in train.py).
+    paper_box: str = "smoothl1"
+    paper_box_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -111,8 +116,13 @@ def paper_loss(
     cfg: LossConfig,
     crop_size: float = 224.0,
 ) -> LossTerms:
-    """SmoothL1 on the box as a fraction of the crop side (pixels would swamp the CE term)."""
-    reg = F.smooth_l1_loss(box / crop_size, boxes / crop_size, reduction="none").mean(dim=1)
+    """Box loss on present samples only (y_obj), on the box as a fraction of the crop side times
+    `cfg.paper_box_scale` (smoothl1 or l1), plus alpha x CE on objectness."""
+    k = cfg.paper_box_scale / crop_size
+    if cfg.paper_box == "l1":
+        reg = F.l1_loss(box * k, boxes * k, reduction="none").mean(dim=1)
+    else:
+        reg = F.smooth_l1_loss(box * k, boxes * k, reduction="none").mean(dim=1)
     reg = (reg * present).sum() / present.sum().clamp(min=1.0)
     obj = F.cross_entropy(obj_logits, present.long())
     total = reg + cfg.alpha * obj

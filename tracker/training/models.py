@@ -49,6 +49,10 @@ class ModelConfig:
     backbone: Literal["alexnet", "siamfc"] = "alexnet"
     mix_channels: int = 256
     fc_hidden: tuple[int, ...] = (2000, 500)
+    # paper only: dropout on the concatenated features (channels) and after each FC layer (training only;
+    # the exported graphs do not change)
+    mix_dropout: float = 0.5
+    fc_dropout: float = 0.5
     # pi: which correlation map NanoTrack's box (loc) tower reads. fused: the fusion of every slot, as
     # the cls branch; first: slot 0 only, the operator's exemplar (BOBBY2 issue 13: averaging refreshed
     # views taken around slightly wrong boxes blurred the box; no trained weight depends on it).
@@ -319,11 +323,11 @@ class Bobby2Paper(nn.Module):
         if self.feature_side(config.search_size) != side:
             raise ValueError("paper config: scene and exemplar features must have the same size (concatenation)")
         cin = channels * (config.beta + 1)
-        self.mix = nn.Sequential(nn.Dropout2d(0.5), nn.Conv2d(cin, config.mix_channels, 1), nn.ReLU(inplace=True))
+        self.mix = nn.Sequential(nn.Dropout2d(config.mix_dropout), nn.Conv2d(cin, config.mix_channels, 1), nn.ReLU(inplace=True))
         layers: list[nn.Module] = [nn.Flatten()]
         width = config.mix_channels * side * side
         for hidden in config.fc_hidden:
-            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True), nn.Dropout(0.5)]
+            layers += [nn.Linear(width, hidden), nn.ReLU(inplace=True), nn.Dropout(config.fc_dropout)]
             width = hidden
         last = nn.Linear(width, 6)
         # Start from "the target stays where the crop puts it": box = the exemplar's place in a crop with

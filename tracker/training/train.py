@@ -91,13 +91,23 @@ class TrainConfig:
         if variant == "pi":
             base = cls()
         elif variant == "paper":
+            # Measured 17-18 Dec on one fixed round of cached features (3,072 training samples, 768
+            # validation samples from the validation videos; box IoU of positives with objectness
+            # ignored, the middle-half prior scoring 0.416): the old SmoothL1 on crop fractions never moved
+            # the box (0.416 after 300 steps), L1 on 0..10 coordinates (GOTURN's) 0.466 after 1,500 steps,
+            # the same without channel dropout on the concatenated features and FC dropout 0.1: 0.531;
+            # one-cycle to 3e-3 0.475 (vs 0.531 constant 3e-4) on the same steps. Scene windows: 3.9x the
+            # samples per CPU minute (2,820 vs 730).
             base = cls(
-                model=PAPER,
+                model=dataclasses.replace(PAPER, mix_dropout=0.0, fc_dropout=0.1),
                 lr=3e-4,
                 weight_decay=1e-2,
                 batch_size=32,  # the paper's
-                samples=SampleConfig(exemplar_size=PAPER.exemplar_size, search_size=PAPER.search_size),
-                round_samples=1024,
+                samples=SampleConfig(exemplar_size=PAPER.exemplar_size, search_size=PAPER.search_size, scene_windows=8),
+                loss=LossConfig(paper_box="l1", paper_box_scale=10.0),
+                round_samples=4096,
+                keep_rounds=6,
+                epochs_per_round=1,
                 synthetic_sequences=60,
             )
         else:
@@ -364,11 +374,20 @@ def _train(
             "data": {"train": [s.name for s in train_seqs], "val": [s.name for s in val_seqs], "synthetic": len(synthetic)},
         }
 
+    def set_train_mode() -> None:
+        # paper: the head's dropout trains (the backbone is frozen, in onnxruntime); pi stays in eval
+        # mode throughout (NanoTrack's BatchNorm statistics must not move)
+        if isinstance(model, Bobby2Paper):
+            model.mix.train()
+            model.fc.train()
+
     def run_validation() -> None:
-        if not dist_info.main or not isinstance(model, Bobby2Pi) or not val_seqs_used:
+        if not dist_info.main or not val_seqs_used:
             return
         t0 = time.monotonic()
+        model.eval()
         summary = validate(model, extractor, val_seqs_used)
+        set_train_mode()
         rec = {"step": state.step, "round": state.round, "elapsed_min": state.elapsed / 60, **summary.as_dict()}
         rec["val_seconds"] = time.monotonic() - t0
         state.history.append(rec)
@@ -388,6 +407,7 @@ def _train(
     if state.step == 0:
         run_validation()  # the untrained fusion: NanoTrack's behaviour, the baseline to beat
         last_val = time.monotonic()
+    set_train_mode()
     rounds: list[FeatureRound] = []
     first_step = state.step  # every invocation trains at least one batch, however small the budget
     bar = tqdm(total=int(budget), desc=f"train {cfg.model.variant}", unit="s", disable=not (progress and dist_info.main))
@@ -444,6 +464,7 @@ def _train(
     bar.close()
     tick()
     run_validation()
+    model.eval()
     if dist_info.main:
         save_checkpoint(last_path, payload())
         if not best_path.exists():

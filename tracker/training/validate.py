@@ -20,7 +20,7 @@ from tracker.crop import context_side, crop_square
 from tracker.metrics import Summary, score_frames, summarize
 from tracker.training.data import SequenceLike
 from tracker.training.losses import grid_points
-from tracker.training.models import Bobby2Pi
+from tracker.training.models import Bobby2Paper, Bobby2Pi
 
 log = logging.getLogger(__name__)
 
@@ -125,8 +125,63 @@ def track_sequence(
     return boxes, said
 
 
+def track_paper_sequence(
+    model: Bobby2Paper, features: Features, seq: SequenceLike, params: LoopParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """The paper config's loop (as tracker/bobby2/runtime.py with its box head): crop at the belief,
+    the FC box becomes the belief when objectness says present, else the belief stays; slot 0 pinned,
+    the others refreshed FIFO every ξ frames from confident frames. (pred boxes [N,4], said-present [N])."""
+    cfg = model.config
+    X, Z, beta = cfg.search_size, cfg.exemplar_size, cfg.beta
+    n = len(seq.absent)
+    start = int(np.flatnonzero(~np.asarray(seq.absent))[0])
+    boxes = np.full((n, 4), np.nan)
+    said = np.zeros(n, bool)
+    frame = seq.read_frame(start)
+    x, y, w, h = (float(v) for v in seq.boxes[start])
+    cx, cy = x + w / 2, y + h / 2
+    boxes[start] = (x, y, w, h)
+    said[start] = True
+
+    def exemplar_feat(img: np.ndarray, cx: float, cy: float, w: float, h: float) -> torch.Tensor:
+        z, _ = crop_square(img, (cx, cy), context_side(w, h, cfg.context_amount), Z)
+        return torch.from_numpy(features(_nchw(z)))
+
+    zf0 = exemplar_feat(frame, cx, cy, w, h)
+    zbuf = torch.zeros(1, beta, *zf0.shape[1:])
+    zbuf[0, 0] = zf0[0]
+    zmask = torch.zeros(1, beta)
+    zmask[0, 0] = 1.0
+    next_slot = 1
+    for i in range(start + 1, n):
+        frame = seq.read_frame(i)
+        fh, fw = frame.shape[:2]
+        s_x = context_side(w, h, cfg.context_amount) * X / Z
+        scale = X / s_x
+        xcrop, _ = crop_square(frame, (cx, cy), s_x, X)
+        with torch.no_grad():
+            out = model.track_features(torch.from_numpy(features(_nchw(xcrop))), zbuf, zmask)
+        x1, y1, x2, y2 = (float(v) for v in out.box[0])
+        obj = float(torch.softmax(out.obj_logits, dim=1)[0, 1])
+        said[i] = obj >= params.present_threshold
+        if said[i]:
+            cx = float(np.clip(cx + ((x1 + x2) / 2 - X / 2) / scale, 0, fw))
+            cy = float(np.clip(cy + ((y1 + y2) / 2 - X / 2) / scale, 0, fh))
+            w = float(np.clip(abs(x2 - x1) / scale, 4, fw))
+            h = float(np.clip(abs(y2 - y1) / scale, 4, fh))
+        boxes[i] = (cx - w / 2, cy - h / 2, w, h)
+        if params.refresh and beta > 1 and said[i] and (i - start) % params.xi == 0 and obj >= params.refresh_obj:
+            zbuf[0, next_slot] = exemplar_feat(frame, cx, cy, w, h)[0]
+            zmask[0, next_slot] = 1.0
+            next_slot = 1 + next_slot % (beta - 1)
+    return boxes, said
+
+
 def validate(
-    model: Bobby2Pi, features: Features, sequences: Sequence[SequenceLike], params: LoopParams | None = None
+    model: Bobby2Pi | Bobby2Paper,
+    features: Features,
+    sequences: Sequence[SequenceLike],
+    params: LoopParams | None = None,
 ) -> Summary:
     """Pooled GOT-10k-style summary of the loop over `sequences`."""
     params = params or LoopParams()
@@ -135,7 +190,10 @@ def validate(
     try:
         parts = []
         for seq in sequences:
-            boxes, said = track_sequence(model, features, seq, params)
+            if isinstance(model, Bobby2Paper):
+                boxes, said = track_paper_sequence(model, features, seq, params)
+            else:
+                boxes, said = track_sequence(model, features, seq, params)
             start = int(np.flatnonzero(~np.asarray(seq.absent))[0])
             # frames before the first present one never count (they are absent anyway)
             pred = np.where(np.isfinite(boxes), boxes, 0.0)
