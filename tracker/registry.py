@@ -126,12 +126,15 @@ def _build_bobby2(variant: str, threads: int, model: Path | None = None, overrid
     build = getattr(module, "build_bobby2", None)
     if build is None:
         raise TrackerUnavailable(f"{variant}: tracker.bobby2 has no build_bobby2() yet")
+    extra = dict(overrides or {})
+    if model is None and not extra:
+        tracker: Tracker = build(variant, threads=threads)
+        return tracker
     from tracker.bobby2 import Bobby2Params
 
-    extra = dict(overrides or {})
     if model is None:
-        tracker: Tracker = build(variant, threads=threads, params=Bobby2Params(**extra))
-        return tracker
+        changed: Tracker = build(variant, threads=threads, params=Bobby2Params(**extra))
+        return changed
     stem = Path(model)
     if variant == "bobby2-int8" and not stem.name.endswith("-int8"):
         stem = stem.with_name(stem.name + "-int8")  # <stem> names an export: fp32 and -int8 side by side
