@@ -216,18 +216,16 @@ def cut_run(tracker: Bobby2Tracker, target: str, other: str, cut: range, back: i
 
 
 @pytest.mark.shared
-def test_a_red_traffic_cone_is_not_taken_for_the_red_car():
-    """car16_2's red car, then 60 frames of car16_1 (the same kind of road, no red car, red cones),
-    then car16_2 again. Without the gate the tracker re-locks on a red cone near the bottom of the
-    frame (measured: 37 of 60 frames present; appearance alone does not refuse it either: the
-    features of a red cone are as close to the red car's as the car's own later views). The cone is
-    about 170 px from where the car was lost: the motion check refuses it."""
-    present, _, found = cut_run(shipped(**NO_GATE), "car16_2", "car16_1", range(0, 60), 100)
-    if sum(present) < 10:
-        pytest.skip("this model no longer takes the cone for the car: the case shows nothing about the gate")
+def test_a_cut_to_another_road_is_called_absent_and_the_red_car_is_refound_on_its_return():
+    """car16_2's red car, then 60 frames of car16_1 (the same kind of road, no red car, red traffic
+    cones), then car16_2 again: no cut frame may be called present, and the car must be re-found
+    within 15 frames of its return (1.5 s at 10 fps). Until 17 Dec the runtime without the gate
+    re-locked on a red cone about 170 px from where the car was lost (37 of 60 frames present) and the
+    motion check refused it; the 17 Dec model no longer takes the cone even without the gate, so what
+    is left to hold is that the gate neither reports the other road nor keeps the real car out."""
     present, _, found = cut_run(shipped(), "car16_2", "car16_1", range(0, 60), 100)
     assert sum(present) == 0, present
-    assert found is not None and found <= 15, found  # re-found within a second of its return
+    assert found is not None and found <= 15, found
 
 
 @pytest.mark.shared
