@@ -72,3 +72,58 @@ def test_head_is_small_and_the_built_graphs_match_torch(tmp_path: Path, monkeypa
 def test_missing_head_names_the_command(tmp_path: Path) -> None:
     with pytest.raises(TrackerUnavailable, match="paper_build head"):
         paper_stem(tmp_path)
+
+
+def test_the_committed_head_follows_a_shifted_target() -> None:
+    """The shipped head (+ SiamFC's AlexNet) on validation frames: when the scene crop is cut 16 px
+    (a quarter of the target's context) off the target, its box moves with the target, closer than
+    the 'target stays in the middle' answer a head that ignores the scene gives (as the 17 Dec head did)."""
+    from tracker.crop import box_to_crop, context_side, crop_square
+    from tracker.datasets import open_dataset
+    from tracker.training.paper_build import build_model
+
+    weights = shared_path("peers", "siamfc", "siamfc_alexnet_bertinetto2016_int8dq.pth")
+    sot = shared_path("data", "sot")
+    model, _ = build_model(Path(__file__).resolve().parents[1] / "tracker" / "models" / PAPER_HEAD, weights)
+    as_t = lambda a: torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)[None], np.float32))  # noqa: E731
+    errors, priors = [], []
+    for seq in open_dataset(sot, ["person12_1", "truck4_1", "car16_2"]):
+        for i in (5, 40):
+            frame, nxt = seq.read_frame(i), seq.read_frame(i + 3)
+            x, y, w, h = (float(v) for v in seq.boxes[i])
+            side = context_side(w, h)
+            z, _ = crop_square(frame, (x + w / 2, y + h / 2), side, 127)
+            with torch.no_grad():
+                zf = model.exemplar(as_t(z))
+            zbuf = torch.zeros(1, 4, *zf.shape[1:])
+            zbuf[0, 0] = zf[0]
+            zmask = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+            bx, by, bw, bh = (float(v) for v in seq.boxes[i + 3])
+            for dx, dy in ((16, 0), (-16, 0), (0, 16), (0, -16)):
+                center = (bx + bw / 2 - dx * side / 127, by + bh / 2 - dy * side / 127)
+                crop, scale = crop_square(nxt, center, side, 127)
+                tx, ty, tw, th = box_to_crop((bx, by, bw, bh), center, scale, 127)
+                with torch.no_grad():
+                    p = model.track(as_t(crop), zbuf, zmask).box[0].numpy()
+                pc = np.array([(p[0] + p[2]) / 2, (p[1] + p[3]) / 2])
+                tc = np.array([tx + tw / 2, ty + th / 2])
+                errors.append(float(np.linalg.norm(pc - tc)))
+                priors.append(float(np.linalg.norm(np.array([63.5, 63.5]) - tc)))
+    # 18 Dec head: 10.5 px against the middle answer's 16.0 (the 17 Dec head: 15.8)
+    assert np.mean(errors) < 0.8 * np.mean(priors), (np.mean(errors), np.mean(priors))
+
+
+def test_bobby2_paper_runs_with_the_settings_validation_chose() -> None:
+    """eval/bench build bobby2-paper with its own presence bar and no refresh (params.VARIANT_DEFAULTS);
+    --set still wins, and bobby2 keeps the shared defaults."""
+    from tracker import registry
+    from tracker.bobby2 import Bobby2Params, Bobby2Tracker
+
+    shared_path("peers", "siamfc", "siamfc_alexnet_bertinetto2016_int8dq.pth")
+    paper = registry.build_tracker("bobby2-paper")
+    assert isinstance(paper, Bobby2Tracker)
+    assert (paper.params.presence_threshold, paper.params.xi) == (0.2, 0)
+    told = registry.build_tracker("bobby2-paper", bobby2_params={"presence_threshold": 0.5})
+    assert isinstance(told, Bobby2Tracker) and (told.params.presence_threshold, told.params.xi) == (0.5, 0)
+    pi = registry.build_tracker("bobby2")
+    assert isinstance(pi, Bobby2Tracker) and pi.params.presence_threshold == Bobby2Params().presence_threshold

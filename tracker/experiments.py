@@ -387,6 +387,14 @@ def _default_sequences(root: Path) -> list[str] | None:
     return val or None
 
 
+def _own_settings(tracker: str, custom_model: bool) -> dict[str, Any]:
+    from tracker.bobby2.params import variant_defaults
+
+    if custom_model:
+        return {}
+    return {k: v for k, v in variant_defaults(tracker).items() if k != "xi"}
+
+
 def run(args: argparse.Namespace) -> int:
     from tracker.bobby2 import model_stem
 
@@ -403,7 +411,8 @@ def run(args: argparse.Namespace) -> int:
             xi=args.xi,
             max_frames=args.max_frames,
             progress=not args.no_progress,
-            overrides=parse_overrides(args.set),
+            # the tracker's own run-time settings (bobby2-paper's presence bar), except ξ: --xi sets it
+            overrides={**_own_settings(args.tracker, bool(args.model)), **parse_overrides(args.set)},
         )
         setup.tracker()  # fail early on a missing or broken model
         if args.experiment == "distractors":

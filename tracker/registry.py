@@ -128,10 +128,11 @@ def _build_bobby2(variant: str, threads: int, model: Path | None = None, overrid
         raise TrackerUnavailable(f"{variant}: tracker.bobby2 has no build_bobby2() yet")
     extra = dict(overrides or {})
     if model is None and not extra:
-        tracker: Tracker = build(variant, threads=threads)
+        tracker: Tracker = build(variant, threads=threads)  # with the variant's own settings (build_bobby2)
         return tracker
-    from tracker.bobby2 import Bobby2Params
+    from tracker.bobby2 import Bobby2Params, variant_defaults
 
+    extra = {**variant_defaults(variant), **extra}
     if model is None:
         changed: Tracker = build(variant, threads=threads, params=Bobby2Params(**extra))
         return changed

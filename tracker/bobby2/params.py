@@ -225,6 +225,20 @@ class Bobby2Params:
         return tuple(f.name for f in fields(cls))
 
 
+#: Run-time settings that differ per tracker name (the rest are Bobby2Params' defaults), chosen on the
+#: validation videos. bobby2-paper (18 Dec head, MODEL_CARD.md `bobby2_paper`): its objectness is
+#: confident on far fewer present frames than bobby2's, and a refreshed view taken around its FC box
+#: (less precise than the map head's) pulled the box off; on the 7 validation videos AO 0.238 with the
+#: defaults, 0.311 at presence 0.2, 0.329 with no refresh (xi 0), 0.355 with both (thresholds 0, 0.3,
+#: 0.7, no widening re-detection, no appearance gate, one anchor slot all measured lower).
+VARIANT_DEFAULTS: dict[str, dict[str, Any]] = {"bobby2-paper": {"xi": 0, "presence_threshold": 0.2}}
+
+
+def variant_defaults(variant: str) -> dict[str, Any]:
+    """The run-time settings `variant` runs with unless told otherwise (a copy: {} for most names)."""
+    return dict(VARIANT_DEFAULTS.get(variant, {}))
+
+
 def parse_overrides(items: Iterable[str], reserved: tuple[str, ...] = ("model", "threads")) -> dict[str, Any]:
     """``key=value`` strings (the CLIs' ``--set``) -> Bobby2Params overrides, typed from the fields.
 
