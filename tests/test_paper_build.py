@@ -77,7 +77,7 @@ def test_missing_head_names_the_command(tmp_path: Path) -> None:
 def test_the_committed_head_follows_a_shifted_target() -> None:
     """The shipped head (+ SiamFC's AlexNet) on validation frames: when the scene crop is cut 16 px
     (a quarter of the target's context) off the target, its box moves with the target, closer than
-    the 'target stays in the middle' answer a head that ignores the scene gives (as the 17 Dec head did)."""
+    the 'target stays in the middle' answer a head that ignores the scene gives (as the first, 129-step head did)."""
     from tracker.crop import box_to_crop, context_side, crop_square
     from tracker.datasets import open_dataset
     from tracker.training.paper_build import build_model
@@ -109,7 +109,7 @@ def test_the_committed_head_follows_a_shifted_target() -> None:
                 tc = np.array([tx + tw / 2, ty + th / 2])
                 errors.append(float(np.linalg.norm(pc - tc)))
                 priors.append(float(np.linalg.norm(np.array([63.5, 63.5]) - tc)))
-    # 18 Dec head: 10.5 px against the middle answer's 16.0 (the 17 Dec head: 15.8)
+    # the 8,632-step head: 10.5 px against the middle answer's 16.0 (the first, 129-step head: 15.8)
     assert np.mean(errors) < 0.8 * np.mean(priors), (np.mean(errors), np.mean(priors))
 
 

@@ -226,7 +226,7 @@ class Bobby2Params:
 
 
 #: Run-time settings that differ per tracker name (the rest are Bobby2Params' defaults), chosen on the
-#: validation videos. bobby2-paper (18 Dec head, MODEL_CARD.md `bobby2_paper`): its objectness is
+#: validation videos. bobby2-paper (the 8,632-step head, MODEL_CARD.md `bobby2_paper`): its objectness is
 #: confident on far fewer present frames than bobby2's, and a refreshed view taken around its FC box
 #: (less precise than the map head's) pulled the box off; on the 7 validation videos AO 0.238 with the
 #: defaults, 0.311 at presence 0.2, 0.329 with no refresh (xi 0), 0.355 with both (thresholds 0, 0.3,

@@ -91,7 +91,7 @@ class TrainConfig:
         if variant == "pi":
             base = cls()
         elif variant == "paper":
-            # Measured 17-18 Dec on one fixed round of cached features (3,072 training samples, 768
+            # Measured 17 Dec on one fixed round of cached features (3,072 training samples, 768
             # validation samples from the validation videos; box IoU of positives with objectness
             # ignored, the middle-half prior scoring 0.416): the old SmoothL1 on crop fractions never moved
             # the box (0.416 after 300 steps), L1 on 0..10 coordinates (GOTURN's) 0.466 after 1,500 steps,
