@@ -53,46 +53,67 @@ def _nchw(crop: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(crop.transpose(2, 0, 1)[None], np.float32)
 
 
+class _Run:
+    """What both loops share: the outputs, the belief (centre and size, frame pixels) and the buffer
+    (slot 0 = the first present frame's exemplar, the rest refreshed FIFO)."""
+
+    def __init__(self, features: Features, seq: SequenceLike, context: float, exemplar_size: int, beta: int) -> None:
+        self.features, self.context, self.Z, self.beta = features, context, exemplar_size, beta
+        n = len(seq.absent)
+        self.start = int(np.flatnonzero(~np.asarray(seq.absent))[0])
+        self.boxes = np.full((n, 4), np.nan)
+        self.said = np.zeros(n, bool)
+        x, y, w, h = (float(v) for v in seq.boxes[self.start])
+        self.cx, self.cy, self.w, self.h = x + w / 2, y + h / 2, w, h
+        self.boxes[self.start] = (x, y, w, h)
+        self.said[self.start] = True
+        zf0 = self.exemplar(seq.read_frame(self.start))
+        self.zbuf = torch.zeros(1, beta, *zf0.shape[1:])
+        self.zbuf[0, 0] = zf0[0]
+        self.zmask = torch.zeros(1, beta)
+        self.zmask[0, 0] = 1.0
+        self._next_slot = 1
+
+    def exemplar(self, img: np.ndarray) -> torch.Tensor:
+        """Backbone features of the exemplar crop around the belief."""
+        z, _ = crop_square(img, (self.cx, self.cy), context_side(self.w, self.h, self.context), self.Z)
+        return torch.from_numpy(self.features(_nchw(z)))
+
+    def scene(self, img: np.ndarray, search_size: int) -> tuple[torch.Tensor, float]:
+        """(backbone features of the search crop around the belief, crop pixels per frame pixel)."""
+        s_x = context_side(self.w, self.h, self.context) * search_size / self.Z
+        xcrop, _ = crop_square(img, (self.cx, self.cy), s_x, search_size)
+        return torch.from_numpy(self.features(_nchw(xcrop))), search_size / s_x
+
+    def refresh(self, img: np.ndarray) -> None:
+        """The belief's exemplar into the next non-pinned slot (FIFO over slots 1..β-1)."""
+        self.zbuf[0, self._next_slot] = self.exemplar(img)[0]
+        self.zmask[0, self._next_slot] = 1.0
+        self._next_slot = 1 + self._next_slot % (self.beta - 1)
+
+    def record(self, i: int, present: bool) -> None:
+        self.boxes[i] = (self.cx - self.w / 2, self.cy - self.h / 2, self.w, self.h)
+        self.said[i] = present
+
+
 def track_sequence(
     model: Bobby2Pi, features: Features, seq: SequenceLike, params: LoopParams
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run one sequence from its first present frame; (pred boxes [N,4], said-present [N])."""
     cfg = model.config
-    X, Z, beta = cfg.search_size, cfg.exemplar_size, cfg.beta
+    X, beta = cfg.search_size, cfg.beta
     size = model.score_size
     points = grid_points(size, model.stride, model.score_offset).numpy()
     hann = np.hanning(size)
     window = np.outer(hann, hann)
-    n = len(seq.absent)
-    present_idx = np.flatnonzero(~np.asarray(seq.absent))
-    start = int(present_idx[0])
-    boxes = np.full((n, 4), np.nan)
-    said = np.zeros(n, bool)
-    frame = seq.read_frame(start)
-    x, y, w, h = (float(v) for v in seq.boxes[start])
-    cx, cy = x + w / 2, y + h / 2
-    boxes[start] = (x, y, w, h)
-    said[start] = True
-
-    def exemplar_feat(img: np.ndarray, cx: float, cy: float, w: float, h: float) -> torch.Tensor:
-        z, _ = crop_square(img, (cx, cy), context_side(w, h, cfg.context_amount), Z)
-        return torch.from_numpy(features(_nchw(z)))
-
-    zf0 = exemplar_feat(frame, cx, cy, w, h)
-    zbuf = torch.zeros(1, beta, *zf0.shape[1:])
-    zbuf[0, 0] = zf0[0]
-    zmask = torch.zeros(1, beta)
-    zmask[0, 0] = 1.0
-    next_slot = 1
-    for i in range(start + 1, n):
+    run = _Run(features, seq, cfg.context_amount, cfg.exemplar_size, beta)
+    for i in range(run.start + 1, len(seq.absent)):
         frame = seq.read_frame(i)
         fh, fw = frame.shape[:2]
-        s_x = context_side(w, h, cfg.context_amount) * X / Z
-        scale = X / s_x
-        xcrop, _ = crop_square(frame, (cx, cy), s_x, X)
-        xf = torch.from_numpy(features(_nchw(xcrop)))
+        w, h = run.w, run.h
+        xf, scale = run.scene(frame, X)
         with torch.no_grad():
-            out = model.track_features(xf, zbuf, zmask)
+            out = model.track_features(xf, run.zbuf, run.zmask)
         score = torch.softmax(out.cls_logits, dim=1)[0, 1].numpy()
         loc = out.loc[0].numpy()
         obj = float(torch.sigmoid(out.obj_logit)[0])
@@ -104,25 +125,22 @@ def track_sequence(
         pscore = penalty * score * (1 - params.window_influence) + window * params.window_influence
         k = np.unravel_index(int(np.argmax(pscore)), pscore.shape)
         lr = float(penalty[k] * score[k] * params.lr)
-        cx = cx + (float(pcx[k]) - X / 2) / scale
-        cy = cy + (float(pcy[k]) - X / 2) / scale
+        cx = run.cx + (float(pcx[k]) - X / 2) / scale
+        cy = run.cy + (float(pcy[k]) - X / 2) / scale
         w = w * (1 - lr) + float(pw[k]) / scale * lr
         h = h * (1 - lr) + float(ph[k]) / scale * lr
-        cx, cy = float(np.clip(cx, 0, fw)), float(np.clip(cy, 0, fh))
-        w, h = float(np.clip(w, 4, fw)), float(np.clip(h, 4, fh))
-        boxes[i] = (cx - w / 2, cy - h / 2, w, h)
-        said[i] = obj >= params.present_threshold
+        run.cx, run.cy = float(np.clip(cx, 0, fw)), float(np.clip(cy, 0, fh))
+        run.w, run.h = float(np.clip(w, 4, fw)), float(np.clip(h, 4, fh))
+        run.record(i, obj >= params.present_threshold)
         if (
             params.refresh
             and beta > 1
-            and (i - start) % params.xi == 0
+            and (i - run.start) % params.xi == 0
             and obj >= params.refresh_obj
             and float(score[k]) >= params.refresh_score
         ):
-            zbuf[0, next_slot] = exemplar_feat(frame, cx, cy, w, h)[0]
-            zmask[0, next_slot] = 1.0
-            next_slot = 1 + next_slot % (beta - 1)
-    return boxes, said
+            run.refresh(frame)
+    return run.boxes, run.said
 
 
 def track_paper_sequence(
@@ -132,49 +150,26 @@ def track_paper_sequence(
     the FC box becomes the belief when objectness says present, else the belief stays; slot 0 pinned,
     the others refreshed FIFO every ξ frames from confident frames. (pred boxes [N,4], said-present [N])."""
     cfg = model.config
-    X, Z, beta = cfg.search_size, cfg.exemplar_size, cfg.beta
-    n = len(seq.absent)
-    start = int(np.flatnonzero(~np.asarray(seq.absent))[0])
-    boxes = np.full((n, 4), np.nan)
-    said = np.zeros(n, bool)
-    frame = seq.read_frame(start)
-    x, y, w, h = (float(v) for v in seq.boxes[start])
-    cx, cy = x + w / 2, y + h / 2
-    boxes[start] = (x, y, w, h)
-    said[start] = True
-
-    def exemplar_feat(img: np.ndarray, cx: float, cy: float, w: float, h: float) -> torch.Tensor:
-        z, _ = crop_square(img, (cx, cy), context_side(w, h, cfg.context_amount), Z)
-        return torch.from_numpy(features(_nchw(z)))
-
-    zf0 = exemplar_feat(frame, cx, cy, w, h)
-    zbuf = torch.zeros(1, beta, *zf0.shape[1:])
-    zbuf[0, 0] = zf0[0]
-    zmask = torch.zeros(1, beta)
-    zmask[0, 0] = 1.0
-    next_slot = 1
-    for i in range(start + 1, n):
+    X, beta = cfg.search_size, cfg.beta
+    run = _Run(features, seq, cfg.context_amount, cfg.exemplar_size, beta)
+    for i in range(run.start + 1, len(seq.absent)):
         frame = seq.read_frame(i)
         fh, fw = frame.shape[:2]
-        s_x = context_side(w, h, cfg.context_amount) * X / Z
-        scale = X / s_x
-        xcrop, _ = crop_square(frame, (cx, cy), s_x, X)
+        xf, scale = run.scene(frame, X)
         with torch.no_grad():
-            out = model.track_features(torch.from_numpy(features(_nchw(xcrop))), zbuf, zmask)
+            out = model.track_features(xf, run.zbuf, run.zmask)
         x1, y1, x2, y2 = (float(v) for v in out.box[0])
         obj = float(torch.softmax(out.obj_logits, dim=1)[0, 1])
-        said[i] = obj >= params.present_threshold
-        if said[i]:
-            cx = float(np.clip(cx + ((x1 + x2) / 2 - X / 2) / scale, 0, fw))
-            cy = float(np.clip(cy + ((y1 + y2) / 2 - X / 2) / scale, 0, fh))
-            w = float(np.clip(abs(x2 - x1) / scale, 4, fw))
-            h = float(np.clip(abs(y2 - y1) / scale, 4, fh))
-        boxes[i] = (cx - w / 2, cy - h / 2, w, h)
-        if params.refresh and beta > 1 and said[i] and (i - start) % params.xi == 0 and obj >= params.refresh_obj:
-            zbuf[0, next_slot] = exemplar_feat(frame, cx, cy, w, h)[0]
-            zmask[0, next_slot] = 1.0
-            next_slot = 1 + next_slot % (beta - 1)
-    return boxes, said
+        present = obj >= params.present_threshold
+        if present:
+            run.cx = float(np.clip(run.cx + ((x1 + x2) / 2 - X / 2) / scale, 0, fw))
+            run.cy = float(np.clip(run.cy + ((y1 + y2) / 2 - X / 2) / scale, 0, fh))
+            run.w = float(np.clip(abs(x2 - x1) / scale, 4, fw))
+            run.h = float(np.clip(abs(y2 - y1) / scale, 4, fh))
+        run.record(i, present)
+        if params.refresh and beta > 1 and present and (i - run.start) % params.xi == 0 and obj >= params.refresh_obj:
+            run.refresh(frame)
+    return run.boxes, run.said
 
 
 def validate(
