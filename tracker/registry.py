@@ -130,14 +130,12 @@ def _build_bobby2(variant: str, threads: int, model: Path | None = None, overrid
     if model is None and not extra:
         tracker: Tracker = build(variant, threads=threads)  # with the variant's own settings (build_bobby2)
         return tracker
-    from tracker.bobby2 import Bobby2Params, variant_defaults
+    from tracker.bobby2 import variant_params
 
-    extra = {**variant_defaults(variant), **extra}
-    if model is None:
-        changed: Tracker = build(variant, threads=threads, params=Bobby2Params(**extra))
-        return changed
-    stem = Path(model)
-    if variant == "bobby2-int8" and not stem.name.endswith("-int8"):
-        stem = stem.with_name(stem.name + "-int8")  # <stem> names an export: fp32 and -int8 side by side
-    custom: Tracker = build(variant, threads=threads, params=Bobby2Params(model=stem, **extra))
+    if model is not None:
+        stem = Path(model)
+        if variant == "bobby2-int8" and not stem.name.endswith("-int8"):
+            stem = stem.with_name(stem.name + "-int8")  # <stem> names an export: fp32 and -int8 side by side
+        extra["model"] = stem
+    custom: Tracker = build(variant, threads=threads, params=variant_params(variant, **extra))
     return custom

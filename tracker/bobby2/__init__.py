@@ -15,7 +15,7 @@ from pathlib import Path
 
 from tracker.base import TrackerUnavailable
 from tracker.bobby2.buffer import BufferError, ExemplarBuffer
-from tracker.bobby2.params import Bobby2Params, Bobby2ParamsError, variant_defaults
+from tracker.bobby2.params import Bobby2Params, Bobby2ParamsError, variant_defaults, variant_params
 from tracker.bobby2.runtime import Bobby2Tracker, ModelFileError
 from tracker.model_io import model_paths
 
@@ -59,7 +59,6 @@ def paper_stem(models_dir: Path | None = None) -> Path:
     return stem
 
 
-
 def model_stem(variant: str, models_dir: Path | None = None) -> Path:
     """The model stem for a tracker name; raises TrackerUnavailable naming the missing file and its command."""
     if variant not in VARIANT_STEMS:
@@ -83,7 +82,7 @@ def build_bobby2(variant: str, threads: int = 1, params: Bobby2Params | None = N
     `params` (default: Bobby2Params() with the variant's own settings, params.VARIANT_DEFAULTS) may name its own model stem in `params.model`; otherwise the
     variant's shipped model in tracker/models/ is used. `threads` always wins over `params.threads`.
     """
-    base = params or Bobby2Params(**variant_defaults(variant))
+    base = params or variant_params(variant)
     if variant not in VARIANT_STEMS:
         raise TrackerUnavailable(f"unknown BOBBY2 variant {variant!r}; known: {', '.join(VARIANT_STEMS)}")
     stem = Path(base.model) if base.model is not None else model_stem(variant)
@@ -103,4 +102,5 @@ __all__ = [
     "model_stem",
     "paper_stem",
     "variant_defaults",
+    "variant_params",
 ]

@@ -239,6 +239,11 @@ def variant_defaults(variant: str) -> dict[str, Any]:
     return dict(VARIANT_DEFAULTS.get(variant, {}))
 
 
+def variant_params(variant: str, **fields: Any) -> Bobby2Params:
+    """The parameters `variant` runs with: its own settings (VARIANT_DEFAULTS), then `fields` over them."""
+    return Bobby2Params(**{**variant_defaults(variant), **fields})
+
+
 def parse_overrides(items: Iterable[str], reserved: tuple[str, ...] = ("model", "threads")) -> dict[str, Any]:
     """``key=value`` strings (the CLIs' ``--set``) -> Bobby2Params overrides, typed from the fields.
 
