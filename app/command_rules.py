@@ -48,6 +48,8 @@ _EPS_PX = 1e-6
 
 def quote(value: Any, limit: int = QUOTE_CHARS) -> str:
     """`repr(value)` cut to `limit` characters (with the full length said), for a reason or a log line."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 256:
+        return f"an integer of about {int(value.bit_length() * 0.30103)} digits"  # printing it costs time
     try:
         text = repr(value)
     except (ValueError, RecursionError):  # an int too long to print, a structure too deep to walk

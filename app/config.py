@@ -23,6 +23,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar, get_type_hints
 
+from app.command_rules import quote
 from app.errors import ConfigError
 from tracker.registry import TRACKER_NAMES
 
@@ -388,43 +389,35 @@ def _fmt(x: float) -> str:
     return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else repr(x)
 
 
-def _short(value: Any, limit: int = 80) -> str:
-    """`value` for an error message: its repr, cut to `limit` characters."""
-    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 256:
-        return f"an integer of about {int(value.bit_length() * 0.30103)} digits"
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
 def _check_value(key: str, ftype: Any, value: Any, meta: Any) -> Any:
     """Coerce a TOML value to the field's type, or raise ConfigError naming the key."""
     if ftype is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key}: must be true or false, got {_short(value)}")
+            raise ConfigError(f"{key}: must be true or false, got {quote(value)}")
         return value
     if ftype is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: must be an integer, got {_short(value)}")
+            raise ConfigError(f"{key}: must be an integer, got {quote(value)}")
         out: Any = value
     elif ftype is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{key}: must be a number, got {_short(value)}")
+            raise ConfigError(f"{key}: must be a number, got {quote(value)}")
         out = float(value)
         if not math.isfinite(out):
-            raise ConfigError(f"{key}: must be finite, got {_short(value)}")
+            raise ConfigError(f"{key}: must be finite, got {quote(value)}")
     elif ftype is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key}: must be a string, got {_short(value)}")
+            raise ConfigError(f"{key}: must be a string, got {quote(value)}")
         if "\x00" in value:
-            raise ConfigError(f"{key}: contains a NUL character, got {_short(value)}")
+            raise ConfigError(f"{key}: contains a NUL character, got {quote(value)}")
         out = value
     elif ftype == tuple[str, ...]:
         if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
-            raise ConfigError(f"{key}: must be a list of strings, got {_short(value)}")
+            raise ConfigError(f"{key}: must be a list of strings, got {quote(value)}")
         return tuple(value)
     elif ftype == dict[str, Any]:
         if not isinstance(value, dict):
-            raise ConfigError(f"{key}: must be a table, got {_short(value)}")
+            raise ConfigError(f"{key}: must be a table, got {quote(value)}")
         return dict(value)
     else:  # pragma: no cover - a programming error in this module
         raise ConfigError(f"{key}: unsupported field type {ftype!r}")
@@ -433,9 +426,9 @@ def _check_value(key: str, ftype: Any, value: Any, meta: Any) -> Any:
         ok = (out > lo if lo_open else out >= lo) and (out < hi if hi_open else out <= hi)
         if not ok:
             interval = f"{'(' if lo_open else '['}{_fmt(lo)}, {_fmt(hi)}{')' if hi_open else ']'}"
-            raise ConfigError(f"{key}: must be in {interval}, got {_fmt(out) if isinstance(out, float) else _short(out)}")
+            raise ConfigError(f"{key}: must be in {interval}, got {_fmt(out) if isinstance(out, float) else quote(out)}")
     if "choices" in meta and out not in meta["choices"]:
-        raise ConfigError(f"{key}: must be one of {', '.join(meta['choices'])}; got {_short(out)}")
+        raise ConfigError(f"{key}: must be one of {', '.join(meta['choices'])}; got {quote(out)}")
     return out
 
 
@@ -502,13 +495,13 @@ def _check_endpoints(key: str, endpoints: tuple[str, ...]) -> None:
     for ep in endpoints:
         proto, sep, addr = ep.partition("/")
         if not sep or not addr or not proto.replace("-", "").isalnum():
-            raise ConfigError(f"{key}: {_short(ep)} is not a zenoh endpoint (PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447)")
+            raise ConfigError(f"{key}: {quote(ep)} is not a zenoh endpoint (PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447)")
 
 
 def _cross_check(obj: Any, prefix: str) -> None:
     """Checks of one section that go beyond a range or a fixed list of choices."""
     if isinstance(obj, SafetyConfig) and obj.expected_mode not in arducopter_modes():
-        raise ConfigError(f"{prefix}.expected_mode: {_short(obj.expected_mode)} is not an ArduCopter mode "
+        raise ConfigError(f"{prefix}.expected_mode: {quote(obj.expected_mode)} is not an ArduCopter mode "
                           f"(the follow commands in GUIDED; known: {', '.join(arducopter_modes())})")
     if isinstance(obj, MachineConfig):
         why = check_link_url(obj.link)
