@@ -15,7 +15,7 @@ from tests.conftest import shared_path
 from tracker import metrics, registry
 from tracker.base import NullTracker, Tracker, TrackerError, TrackerUnavailable, TrackResult
 from tracker.datasets import load_got10k_sequence
-from tracker.peers import NANO_BACKBONE, OpenCVTracker, build_nano
+from tracker.peers import NANO_BACKBONE, VITTRACK_SCORE_THRESHOLD, OpenCVTracker, build_nano, build_vittrack
 
 
 def moving_target(n: int = 25) -> tuple[list[np.ndarray], np.ndarray]:
@@ -113,6 +113,32 @@ def test_nano_tracks_a_shared_clip_and_reports_its_score() -> None:
     assert all(0.0 <= s <= 1.0 for s in scores) and len(set(scores)) > 1  # a real, varying confidence
 
 
+def test_vittrack_tracks_a_shared_clip_and_says_absent_under_its_threshold() -> None:
+    shared_path("peers", "vittrack", "vitTracker.onnx")
+    seq = load_got10k_sequence(shared_path("data", "sot", "person12_1")).head(20)
+    tracker = registry.build_tracker("vittrack")
+    frames = [seq.read_frame(i) for i in range(len(seq))]
+    results = track(tracker, frames, tuple(seq.boxes[0]))
+    ious = metrics.iou(np.array([r.box for r in results]), seq.boxes[1:])
+    assert float(np.mean(ious)) > 0.5
+    scores = [r.score for r in results]
+    assert all(0.0 <= s <= 1.0 for s in scores) and len(set(scores)) > 1
+    # its verdict is OpenCV's: present exactly when the score reaches the threshold
+    assert all(r.present == (r.score >= VITTRACK_SCORE_THRESHOLD) for r in results if r.score > 0)
+
+
+def test_missing_vittrack_model_is_unavailable_naming_the_file(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    missing = tmp_path / "vitTracker.onnx"
+    with pytest.raises(TrackerUnavailable, match=f"{missing}.* not found"):
+        build_vittrack(missing)
+    monkeypatch.setenv(registry.VITTRACK_MODEL_ENV, str(missing))
+    assert registry.default_vittrack_model() == missing
+    with pytest.raises(TrackerUnavailable, match="not found"):
+        registry.build_tracker("vittrack")
+
+
 def test_missing_nano_model_is_unavailable_naming_the_file(tmp_path: Path) -> None:
     with pytest.raises(TrackerUnavailable, match=f"{tmp_path / NANO_BACKBONE}.* not found"):
         build_nano(tmp_path)
@@ -139,6 +165,7 @@ def test_registry_knows_every_name_and_rejects_unknown_ones() -> None:
         "mosse",
         "medianflow",
         "nano",
+        "vittrack",
         "null",
         "bobby2",
     }

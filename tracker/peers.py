@@ -1,13 +1,18 @@
 """OpenCV's trackers behind our `Tracker` protocol, so they can be scored against BOBBY2.
 
-KCF, CSRT, MIL and Nano come from ``cv2.Tracker*_create``; MOSSE and MedianFlow only from ``cv2.legacy``
-(opencv-contrib). NanoTrack needs its two ONNX files (backbone and neck/head).
+KCF, CSRT, MIL, Nano and Vit come from ``cv2.Tracker*_create``; MOSSE and MedianFlow only from ``cv2.legacy``
+(opencv-contrib). NanoTrack needs its two ONNX files (backbone and neck/head), VitTrack its one
+(``../shared/peers/vittrack/vitTracker.onnx``).
 
 Conventions shared by all peers:
 - a new OpenCV tracker object is built at every `init()` (OpenCV trackers do not support re-init);
 - the init box is clipped to the frame and truncated to whole pixels (OpenCV's modern API takes cv::Rect);
 - when OpenCV reports failure the peer keeps its last box with ``present=False`` and score 0;
-- score is ``getTrackingScore()`` for Nano (clipped to [0, 1]) and 1.0 on success for the others.
+- score is ``getTrackingScore()`` for Nano and Vit (clipped to [0, 1]) and 1.0 on success for the others.
+- the present/absent verdict is OpenCV's own success flag. Nano's is always True (it has no verdict:
+  TNR 0); Vit's is False when its score is under ``TrackerVit_Params.tracking_score_threshold``, kept
+  at OpenCV's default 0.2 (`VITTRACK_SCORE_THRESHOLD`; not tuned on any of our clips, so VitTrack is
+  scored as an OpenCV user would fly it). While under it, OpenCV itself holds its last good box.
 """
 
 from __future__ import annotations
@@ -28,6 +33,9 @@ log = logging.getLogger(__name__)
 
 NANO_BACKBONE = "nanotrack_backbone_sim.onnx"
 NANO_NECKHEAD = "nanotrack_head_sim.onnx"
+VITTRACK_MODEL = "vitTracker.onnx"
+#: OpenCV's default TrackerVit_Params.tracking_score_threshold (checked at build time, see build_vittrack).
+VITTRACK_SCORE_THRESHOLD = 0.2
 
 #: peer name -> (module path under cv2, factory attribute) in the order they are looked up.
 OPENCV_FACTORIES: dict[str, tuple[tuple[str, str], ...]] = {
@@ -159,3 +167,30 @@ def build_nano(model_dir: Path) -> OpenCVTracker:
             f"nano: OpenCV cannot load {model.backbone} / {model.neckhead}: {exc}"
         ) from exc
     return OpenCVTracker("nano", factory, scored=True)
+
+
+def build_vittrack(model: Path) -> OpenCVTracker:
+    """OpenCV's TrackerVit (VitTrack) on the ONNX file `model`, with OpenCV's default score threshold.
+
+    The threshold is set explicitly to `VITTRACK_SCORE_THRESHOLD` so that a later OpenCV changing its
+    default does not silently change the verdict being scored.
+    """
+    if not hasattr(cv2, "TrackerVit_create") or not hasattr(cv2, "TrackerVit_Params"):
+        raise TrackerUnavailable(f"vittrack: OpenCV {cv2.__version__} has no cv2.TrackerVit (needs OpenCV >= 4.9)")
+    if not Path(model).is_file():
+        raise TrackerUnavailable(
+            f"vittrack: model file {model} not found (set TU3_VITTRACK_MODEL to {VITTRACK_MODEL}, "
+            "or put it in ../shared/peers/vittrack/)"
+        )
+
+    def factory() -> Any:
+        params = getattr(cv2, "TrackerVit_Params")()  # noqa: B009 (absent from OpenCV's type stubs)
+        params.net = str(model)
+        params.tracking_score_threshold = VITTRACK_SCORE_THRESHOLD
+        return getattr(cv2, "TrackerVit_create")(params)  # noqa: B009
+
+    try:
+        factory()  # fail now, at build time, if OpenCV cannot load the network
+    except cv2.error as exc:
+        raise TrackerUnavailable(f"vittrack: OpenCV cannot load {model}: {exc}") from exc
+    return OpenCVTracker("vittrack", factory, scored=True)

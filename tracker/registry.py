@@ -22,10 +22,12 @@ log = logging.getLogger(__name__)
 OPENCV_PEERS = ("kcf", "csrt", "mil", "mosse", "medianflow")
 SIAMFC_PEERS = ("siamfc", "siamfc-fd30")
 BOBBY2_NAMES = ("bobby2", "bobby2-int8", "bobby2-paper")
-TRACKER_NAMES: tuple[str, ...] = (*OPENCV_PEERS, "nano", *SIAMFC_PEERS, "null", *BOBBY2_NAMES)
+TRACKER_NAMES: tuple[str, ...] = (*OPENCV_PEERS, "nano", "vittrack", *SIAMFC_PEERS, "null", *BOBBY2_NAMES)
 
 #: Environment variable overriding the NanoTrack v2 model folder.
 NANO_DIR_ENV = "TU3_NANOTRACK_DIR"
+#: Environment variable overriding the VitTrack ONNX file.
+VITTRACK_MODEL_ENV = "TU3_VITTRACK_MODEL"
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -35,6 +37,14 @@ def default_nano_dir() -> Path:
     if env:
         return Path(env).expanduser()
     return PROJECT_ROOT.parent / "shared" / "peers" / "nanotrack" / "v2"
+
+
+def default_vittrack_model() -> Path:
+    """``$TU3_VITTRACK_MODEL`` if set, else ``../shared/peers/vittrack/vitTracker.onnx`` beside the project root."""
+    env = os.environ.get(VITTRACK_MODEL_ENV)
+    if env:
+        return Path(env).expanduser()
+    return PROJECT_ROOT.parent / "shared" / "peers" / "vittrack" / "vitTracker.onnx"
 
 
 def check_name(text: str, extra: tuple[str, ...] = ()) -> str:
@@ -107,6 +117,11 @@ def build_tracker(
 
         set_opencv_threads(threads)
         return peers.build_nano(Path(nano_dir) if nano_dir is not None else default_nano_dir())
+    if key == "vittrack":
+        from tracker import peers
+
+        set_opencv_threads(threads)
+        return peers.build_vittrack(default_vittrack_model())
     if key in SIAMFC_PEERS:
         from tracker.siamfc import build_siamfc
 
