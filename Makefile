@@ -1,7 +1,8 @@
 # TU-3 Follow. `make demo` and `make test` each set up .venv if needed, install, and run.
-# Two installs into the same .venv: `make demo` needs only the runtime set (pyproject `dependencies`,
-# what the Pi installs too) plus the `plots` extra; `make test` and the training targets install the
-# developer set on top (`dev` + `train`: pytest, mypy, playwright, torch CPU, OpenCV contrib).
+# Two installs into the same .venv, both from hashed lock files (requirements/, made by `make lock`
+# from pyproject's ranges): `make demo` needs only the runtime set plus the `plots` extra; `make test`
+# and the training targets install the developer set on top (`dev` + `train` + `plots`: pytest, mypy,
+# playwright, torch CPU, OpenCV contrib). So every machine gets the same files whatever day it installs.
 PY      ?= python3
 VENV    := .venv
 BIN     := $(VENV)/bin
@@ -9,6 +10,14 @@ STAMP   := $(VENV)/.installed
 RUNTIME := $(VENV)/.installed-runtime
 SHARED  ?= ../shared
 OUT     ?= out
+# The locks (see README, "Upgrading dependencies"). The Pi's own, requirements/runtime-aarch64.txt, is
+# used by deploy/install.sh and deploy/emulate-pi.sh.
+RUNTIME_LOCK := requirements/runtime-x86_64.txt
+DEV_LOCK     := requirements/dev-x86_64.txt
+CONTRIB_LOCK := requirements/opencv-contrib-x86_64.txt
+PI_LOCK      := requirements/runtime-aarch64.txt
+# --require-hashes: a file whose hash is not in the lock is refused, wherever it comes from.
+PIP_LOCKED   := $(BIN)/pip install -q --require-hashes
 # ../shared's clips when they are there, else nothing: the commands then use the project's own
 # rendered set (`tu3-follow dataset render`, made on first use in ~/.cache/tu3-follow).
 SOT       := $(if $(wildcard $(SHARED)/data/sot/.),--dataset $(SHARED)/data/sot)
@@ -16,24 +25,27 @@ SOT_DATA  := $(if $(wildcard $(SHARED)/data/sot/.),--data $(SHARED)/data/sot)
 SOT_EXTRA := $(if $(wildcard $(SHARED)/data/sot_extra/.),--extra $(SHARED)/data/sot_extra) \
              $(if $(wildcard $(SHARED)/data/sot_more/.),--extra $(SHARED)/data/sot_more)
 
-.PHONY: demo test lint typecheck unit bench soak train model valset testset aerialset install install-runtime clean peers-opencv sysdeps
+.PHONY: demo test test-latest lock lint typecheck unit bench soak train model valset testset aerialset install install-runtime clean peers-opencv sysdeps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip wheel setuptools
 
 # What the service and the demo need: the runtime set and the plots, nothing for tests or training.
+# The project itself goes in with --no-deps: its dependencies are the lock's, not a fresh resolve.
 # A venv that already holds the developer set keeps it (its OpenCV contrib wheel must not be swapped
 # back for the plain one), so there this only brings the developer set up to date.
-$(RUNTIME): pyproject.toml | $(BIN)/python
+$(RUNTIME): pyproject.toml $(RUNTIME_LOCK) | $(BIN)/python
 	@if [ -f $(STAMP) ]; then $(MAKE) --no-print-directory $(STAMP); \
-	else $(BIN)/pip install -q -e '.[plots]'; fi
+	else $(PIP_LOCKED) -r $(RUNTIME_LOCK) && $(BIN)/pip install -q --no-deps -e .; fi
 	@touch $(RUNTIME)
 
-# Everything a developer machine needs: runtime, dev tools, training (CPU torch from local disk),
-# then the OpenCV swap for the peer trackers (see README, "OpenCV and the peer trackers").
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/pip install -q -e '.[dev,train]'
+# Everything a developer machine needs: runtime, dev tools, training (CPU torch from local disk:
+# the lock pins torch==2.13.0+cpu with that file's hash), then the OpenCV swap for the peer trackers
+# (see README, "OpenCV and the peer trackers").
+$(STAMP): pyproject.toml $(DEV_LOCK) $(CONTRIB_LOCK) | $(BIN)/python
+	$(PIP_LOCKED) -r $(DEV_LOCK)
+	$(BIN)/pip install -q --no-deps -e .
 	$(MAKE) --no-print-directory peers-opencv
 	touch $(STAMP)
 	@touch $(RUNTIME)
@@ -42,15 +54,42 @@ install: $(STAMP)
 install-runtime: $(RUNTIME)
 
 # KCF, CSRT, MIL, MOSSE and MedianFlow live only in opencv-contrib-python-headless. Both wheels
-# install the same `cv2` package, so the contrib build replaces the plain one (same version) rather
-# than sitting beside it. The Pi keeps the plain wheel: BOBBY2 and NanoTrack need only core OpenCV.
+# install the same `cv2` package, so the contrib build replaces the plain one (same version: a test
+# checks the two locks agree) rather than sitting beside it; --force-reinstall because uninstalling
+# the plain wheel removed files the contrib wheel shares. --no-deps: its one dependency, numpy, is
+# already the lock's. The Pi keeps the plain wheel: BOBBY2 and NanoTrack need only core OpenCV.
+# CONTRIB_REQ is the hashed lock; `make test-latest` passes the version pip just chose instead.
+CONTRIB_REQ ?= --require-hashes -r $(CONTRIB_LOCK)
 peers-opencv: | $(BIN)/python
-	@ver=$$($(BIN)/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))" 2>/dev/null); \
-	if [ -n "$$ver" ] && [ "$$ver" != "none" ]; then \
+	@if $(BIN)/pip show -q opencv-python-headless >/dev/null 2>&1; then \
 	  $(BIN)/pip uninstall -q -y opencv-python-headless && \
-	  $(BIN)/pip install -q --no-deps --force-reinstall "opencv-contrib-python-headless==$$ver"; \
+	  $(BIN)/pip install -q --no-deps --force-reinstall $(CONTRIB_REQ); \
 	fi
 	@$(BIN)/python -c "import cv2; assert hasattr(cv2, 'TrackerCSRT'), 'opencv contrib missing'; print('OpenCV', cv2.__version__, 'with contrib trackers')"
+
+# Refresh every lock from pyproject's ranges: the newest versions they allow, today (uv, from the
+# developer set). uv resolves for the Pi (aarch64, glibc 2.36 = bookworm, CPython 3.11, wheels only:
+# nothing may need compiling there) from this x86 machine. PyPI only, plus /opt/wheels for the CPU
+# torch (PyPI's torch is the CUDA build: gigabytes). The developer and Pi sets are constrained to the
+# x86 runtime lock, so a package shared by two locks has one version. LOCK_ARGS: e.g.
+# `--upgrade-package numpy` with LOCK_UPGRADE= to move one package and keep the other pins.
+UV           ?= $(BIN)/uv
+LOCK_UPGRADE ?= --upgrade
+LOCK_ARGS    ?=
+UV_LOCK = $(UV) pip compile --quiet --generate-hashes --python-version 3.11 --no-header \
+          --index-url https://pypi.org/simple $(LOCK_UPGRADE) $(LOCK_ARGS)
+lock: | $(BIN)/python
+	@[ -x $(UV) ] || { echo "no $(UV): make install first (uv is in the dev set)"; exit 1; }
+	@mkdir -p requirements
+	$(UV_LOCK) --python-platform x86_64-manylinux_2_36 pyproject.toml --extra plots -o $(RUNTIME_LOCK)
+	$(UV_LOCK) --python-platform x86_64-manylinux_2_36 pyproject.toml --extra dev --extra train --extra plots \
+	  -c $(RUNTIME_LOCK) --find-links /opt/wheels --emit-find-links -o $(DEV_LOCK)
+	$(UV_LOCK) --python-platform aarch64-manylinux_2_36 --only-binary :all: pyproject.toml \
+	  -c $(RUNTIME_LOCK) -o $(PI_LOCK)
+	@ver=$$(sed -n 's/^opencv-python-headless==\([^ ]*\).*/\1/p' $(DEV_LOCK)); \
+	echo "opencv-contrib-python-headless==$$ver" | $(UV_LOCK) --python-platform x86_64-manylinux_2_36 \
+	  --no-deps - -o $(CONTRIB_LOCK)
+	@echo "locks refreshed: run make test (and make test-latest), then commit requirements/"
 
 # Debian tools some tests use: systemd-analyze (unit verification), Chromium (the browser view's
 # end-to-end test, driven by Playwright with executable_path; no browser download) and GStreamer with
@@ -81,6 +120,24 @@ unit: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
 test: sysdeps lint typecheck unit
+
+# Drift found on purpose: a throwaway venv with the newest versions pyproject's ranges allow (no lock),
+# then the same lint, types and tests. Run it before `make lock`; it prints what is newer than the lock.
+LATEST ?= /tmp/tu3-follow-latest
+test-latest: sysdeps
+	rm -rf $(LATEST)
+	$(PY) -m venv $(LATEST)
+	$(LATEST)/bin/pip install -q --upgrade pip
+	$(LATEST)/bin/pip install -q -e '.[dev,train,plots]'
+	@ver=$$($(LATEST)/bin/python -c "import importlib.metadata as m; print(m.version('opencv-python-headless'))"); \
+	$(MAKE) --no-print-directory VENV=$(LATEST) CONTRIB_REQ="opencv-contrib-python-headless==$$ver" peers-opencv
+	@$(LATEST)/bin/python -c "import importlib.metadata as m, re, sys; \
+	lock = dict(re.findall(r'^([A-Za-z0-9._-]+)==([^ ]+)', open(sys.argv[1]).read(), re.M)); \
+	now = {d.metadata['Name'].lower().replace('_', '-'): d.version for d in m.distributions()}; \
+	new = [f'{k} {v} -> {now[k]}' for k, v in sorted(lock.items()) if k in now and now[k] != v]; \
+	print('newer than $(DEV_LOCK):', ', '.join(new) or 'nothing')" $(DEV_LOCK)
+	touch $(LATEST)/.installed $(LATEST)/.installed-runtime
+	$(MAKE) --no-print-directory VENV=$(LATEST) lint typecheck unit
 
 bench: $(STAMP)
 	$(BIN)/tu3-follow bench $(SOT) --trackers bobby2,bobby2-int8,nano,csrt --json $(OUT)/bench.json
