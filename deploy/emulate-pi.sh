@@ -2,10 +2,12 @@
 # deploy/emulate-pi.sh: run TU-3 Follow on the Raspberry Pi's CPUs without a Pi.
 #
 # Builds (once) a Debian bookworm arm64 root (Raspberry Pi OS's base) with debootstrap, installs the
-# runtime into it from aarch64 wheels and copies this checkout in, then runs under qemu-user with
+# runtime into it from the Pi's lock (requirements/runtime-aarch64.txt, hashed aarch64 wheels, as
+# deploy/install.sh does on a Pi) and copies this checkout in, then runs under qemu-user with
 # QEMU_CPU=cortex-a72 (Pi 4) and cortex-a76 (Pi 5):
-#   - `tu3-follow eval` with bobby2 and bobby2-int8 on a few ../shared clips, AO compared with this
-#     x86 machine's fp32 (must agree within 0.01),
+#   - `tu3-follow eval` with bobby2 (fp32) and bobby2-int8 on a few ../shared clips, each model's AO
+#     compared with the SAME model's AO on this x86 machine (fp32 with fp32, int8 with int8; must agree
+#     within 0.01),
 #   - `tu3-follow sim --scenario pilot-mode` (must pass),
 #   - `tu3-follow doctor` (config, camera = a shared clip, model + self-check, zenoh; no autopilot).
 # Exit 0 when all of it held. Root only (chroot, mounts, binfmt_misc). Timings under emulation mean
@@ -109,30 +111,34 @@ say "copy $REPO into $ROOT$SRC"
 rm -rf "$ROOT$SRC"
 mkdir -p "$ROOT$SRC"
 (cd "$REPO" && git ls-files -z --cached --others --exclude-standard | tar --null -T - -cf -) | tar -C "$ROOT$SRC" -xf -
-STAMP=$(sha256sum "$REPO/pyproject.toml" | cut -c1-16)
+LOCK=requirements/runtime-aarch64.txt
+[ -f "$REPO/$LOCK" ] || die "no $LOCK in $REPO (make lock writes it)"
+STAMP=$(sha256sum "$REPO/$LOCK" | cut -c1-16)
 if [ "$(cat "$ROOT/opt/tu3/.venv-stamp" 2>/dev/null)" != "$STAMP" ]; then
-  say "pip install the runtime from aarch64 wheels (a few minutes)"
+  say "pip install the runtime from $LOCK (hashed aarch64 wheels, a few minutes)"
   mount --bind "$OUT/cpuinfo-cortex-a72" "$ROOT/proc/cpuinfo"
   rm -rf "$ROOT$VENV"
-  "$HOST_PYTHON" -c 'import sys, tomllib; print("\n".join(tomllib.load(open(sys.argv[1], "rb"))["project"]["dependencies"]))' \
-    "$REPO/pyproject.toml" > "$ROOT/tmp/requirements.txt"
-  in_root cortex-a72 "python3 -m venv $VENV && $VENV/bin/pip install -q --only-binary=:all: -r /tmp/requirements.txt"
+  in_root cortex-a72 "python3 -m venv $VENV && $VENV/bin/pip install -q --disable-pip-version-check \
+    --require-hashes --only-binary=:all: -r $SRC/$LOCK" || die "pip could not install $LOCK in the arm64 root"
   umount "$ROOT/proc/cpuinfo"
   echo "$STAMP" > "$ROOT/opt/tu3/.venv-stamp"
 fi
+in_root cortex-a72 "$VENV/bin/python -m pip freeze --disable-pip-version-check" > "$OUT/pip-freeze-aarch64.txt" || true
 
 # --- doctor's config: a shared clip as the camera, zenoh on a port nobody else uses here
 sed -e "s|^camera = .*|camera = \"/work/shared/data/sot/${CLIPS%%,*}\"|" \
     -e 's|^listen = \["tcp/127.0.0.1:7447"\]|listen = ["tcp/127.0.0.1:17447"]|' \
     "$REPO/app/default_config.toml" > "$ROOT/tmp/doctor.toml"
 
-# --- x86 fp32 reference on this machine
-say "x86 reference: $(lscpu | sed -n 's/^Model name: *//p')"
+# --- x86 reference on this machine: both models, the same clips and frames
+X86_CPU="x86 $(lscpu | sed -n 's/^Model name: *//p')"
+say "x86 reference ($X86_CPU): bobby2 (fp32) and bobby2-int8"
 (cd "$REPO" && nice -n 10 "$HOST_PYTHON" -m app.cli eval --dataset "$SHARED/data/sot" --sequences "$CLIPS" \
   --max-frames "$MAX_FRAMES" --trackers bobby2,bobby2-int8 --report "$OUT/eval-x86.json" --no-progress) \
   | grep -E '^(tracker|bobby2)'
 
 FAILED=0
+: > "$OUT/verdict.txt"
 for cpu in $CPUS; do
   mount --bind "$OUT/cpuinfo-$cpu" "$ROOT/proc/cpuinfo"
   say "QEMU_CPU=$cpu: eval ($CLIPS, first $MAX_FRAMES frames each)"
@@ -142,16 +148,22 @@ for cpu in $CPUS; do
     | grep -E '^(tracker|bobby2)' || FAILED=1
   cp "$ROOT/tmp/eval-$cpu.json" "$OUT/eval-$cpu.json" || FAILED=1
   echo "(emulated: $(($(date +%s) - start)) s wall; means nothing for a Pi)"
-  "$HOST_PYTHON" - "$OUT/eval-x86.json" "$OUT/eval-$cpu.json" "$cpu" <<'EOF' || FAILED=1
+  # Each model on arm against the same model on x86: int8 kernels differ by CPU (VNNI, dot-product),
+  # so an int8 figure says nothing about fp32's and the other way round.
+  "$HOST_PYTHON" - "$OUT/eval-x86.json" "$OUT/eval-$cpu.json" "$cpu" "$X86_CPU" <<'EOF' | tee -a "$OUT/verdict.txt" || FAILED=1
 import json, sys
-x86, arm, cpu = (json.load(open(sys.argv[1])), json.load(open(sys.argv[2])), sys.argv[3])
-ref = x86["trackers"]["bobby2"]["AO"]
+x86, arm = (json.load(open(sys.argv[1]))["trackers"], json.load(open(sys.argv[2]))["trackers"])
+cpu, x86_cpu = sys.argv[3], sys.argv[4]
+pi = {"cortex-a72": "Pi 4", "cortex-a76": "Pi 5"}.get(cpu, "arm")
+fmt = lambda ao: "missing" if ao is None else f"{ao:.3f}"
 bad = 0
-for name in ("bobby2", "bobby2-int8"):
-    ao = arm["trackers"].get(name, {}).get("AO")
-    ok = ao is not None and abs(ao - ref) <= 0.01
+for name, kind in (("bobby2", "fp32"), ("bobby2-int8", "int8")):
+    ao, ref = arm.get(name, {}).get("AO"), x86.get(name, {}).get("AO")
+    ok = ao is not None and ref is not None and abs(ao - ref) <= 0.01
     bad += not ok
-    print(f"{cpu}: {name} AO {ao if ao is None else round(ao, 3)} vs x86 fp32 {ref:.3f}: {'OK' if ok else 'OFF by more than 0.01'}")
+    diff = "" if not ok and (ao is None or ref is None) else f", diff {ao - ref:+.3f}"
+    print(f"{name} ({kind}): {cpu} ({pi}) AO {fmt(ao)} vs {x86_cpu} AO {fmt(ref)}{diff}: "
+          f"{'OK' if ok else 'OFF by more than 0.01'}")
 sys.exit(1 if bad else 0)
 EOF
   say "QEMU_CPU=$cpu: sim --scenario pilot-mode"
@@ -161,5 +173,7 @@ EOF
   in_root "$cpu" "$VENV/bin/python -m app.cli doctor --config /tmp/doctor.toml --skip link" || FAILED=1
   umount "$ROOT/proc/cpuinfo"
 done
+say "verdict (AO, each model on arm vs the same model on x86; $CLIPS, first $MAX_FRAMES frames each)"
+cat "$OUT/verdict.txt"
 if [ "$FAILED" = 0 ]; then say "all held on: $CPUS"; else say "SOMETHING FAILED (see above)"; fi
 exit "$FAILED"
