@@ -22,6 +22,7 @@ config's frame rate in real time) and `--link` any pymavlink URL (SITL: udpin:0.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import sys
@@ -114,6 +115,35 @@ def camera_error(camera: str, exc: Exception) -> str:
     return f"machine.camera {camera}: {detail}"
 
 
+#: What the status and a STATUSTEXT say when `machine.record_dir` is "" (flying without a record is
+#: meant, so it is allowed, but never silent).
+NOT_RECORDING = 'not recording: machine.record_dir is ""'
+
+
+def check_record_dir(record_dir: str) -> str | None:
+    """Refuse a record folder the service cannot write, before anything starts: ConfigError naming
+    `machine.record_dir`. Returns the "not recording" note when the record is off by config ("").
+
+    The folder is made if missing (parents too) and a file is written and removed in it: a folder under
+    /proc, on a read-only mount or behind a file fails here, not as a WARNING once the flight is up.
+    """
+    import tempfile
+    from pathlib import Path
+
+    if not record_dir:
+        return NOT_RECORDING
+    hint = 'set machine.record_dir = "" to fly without a record'
+    try:
+        Path(record_dir).mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=record_dir, prefix=".tu3-write-check-") as f:
+            f.write(b"x")
+            f.flush()
+    except OSError as exc:
+        raise ConfigError(f"machine.record_dir {record_dir}: cannot write there "
+                          f"({exc.strerror or type(exc).__name__}); {hint}") from exc
+    return None
+
+
 class FollowService:
     """Everything `tu3-follow run` runs. Parts may be injected (tests, the harness); the rest is built."""
 
@@ -136,6 +166,7 @@ class FollowService:
         self._last_status = ""
         self._last_frames = 0
         self.model_notes: tuple[str, ...] = ()  # the model self-check's lines (app/model_check.py)
+        self.recording_note: str | None = None  # "not recording: ..." when machine.record_dir is ""
         self._heard = False  # the autopilot's heartbeat, once (see note_heartbeat_wait)
         self._next_wait_note = 1.0  # s of waiting after which to say so next
 
@@ -151,6 +182,9 @@ class FollowService:
         from drivers.mavlink_link import MavLink
 
         cfg = self.config
+        # The record folder first: a flight must not start (after seconds of model loading) and then
+        # leave no record because the folder was never writable.
+        self.recording_note = check_record_dir(cfg.machine.record_dir)
         # The model (loaded and self-checked, a few seconds on a loaded Pi) before the camera: frames
         # grabbed meanwhile would only be dropped, and a file source plays on in real time.
         self.notifier.status("starting: model")
@@ -208,6 +242,9 @@ class FollowService:
         self.pipeline.supervisor.add_listener(lambda old, new, why: self._status(f"{new.value}: {why}"))
         if len(notes) > 1:  # int8 was off on this CPU and fp32 runs instead: tell the ground station
             link.statustext(f"TU3 {notes[0]}")
+        if self.recording_note is not None:  # flying without a record is allowed, never silent
+            log.warning("%s", self.recording_note)
+            link.statustext(f"TU3 {self.recording_note}")
         if refusal is not None:
             self.pipeline.supervisor.refuse(refusal)  # zenoh status reason + STATUSTEXT; engage refused
             self._status(f"idle: {refusal}")
@@ -235,6 +272,7 @@ class FollowService:
             except Exception as exc:  # noqa: BLE001 - zenoh raises its own untyped errors for a bad file
                 raise ConfigError(f"machine.zenoh.config_file: {zc.config_file}: {exc}") from exc
         self.telemetry = Telemetry(self.config, self.pipeline)
+        self.telemetry.notes = (self.recording_note,) if self.recording_note else ()
         self.pipeline.add_sink(self.telemetry.sink)
         try:
             self.telemetry.start()
@@ -260,16 +298,21 @@ class FollowService:
         return stream
 
     def _open_recorder(self) -> Any:
-        """A started FlightRecorder when machine.record_dir is set, else None (also, with a warning,
-        when the folder cannot be made: a flight without a record still flies)."""
+        """A started FlightRecorder when machine.record_dir is set, else None. A recorder that does not
+        start is a ConfigError naming machine.record_dir (issue 24: an unwritable folder used to start
+        the service with one WARNING and the flight left no record)."""
         if not self.config.machine.record_dir:
             return None
-        from app.recorder import open_recorder
+        from app.recorder import FlightRecorder, RecorderError
 
-        rec = open_recorder(self.config, self.clock)
-        if rec is not None:
-            self._started.append("recorder")
-            log.info("recording to %s", rec.path)
+        try:
+            rec = FlightRecorder(self.config.machine.record_dir, self.config, self.clock)
+            rec.start()
+        except RecorderError as exc:
+            raise ConfigError(f"machine.record_dir {self.config.machine.record_dir}: {exc}; "
+                              f'set machine.record_dir = "" to fly without a record') from exc
+        self._started.append("recorder")
+        log.info("recording to %s", rec.path)
         return rec
 
     def request_stop(self) -> None:
@@ -288,6 +331,8 @@ class FollowService:
     def note_heartbeat_wait(self, waited: float) -> None:
         """Until the autopilot is first heard, say so after a second and every 10 s after that: a
         service that waits for a heartbeat must not look hung (nothing is commanded without one)."""
+        from drivers.errors import LinkError
+
         if self._heard or self._link is None:
             return
         state = getattr(self._link, "state", None)
@@ -295,6 +340,9 @@ class FollowService:
             return
         if state.heartbeats > 0:
             self._heard = True
+            if self.recording_note is not None:  # the start-up STATUSTEXT may have reached no one
+                with contextlib.suppress(LinkError):
+                    self._link.statustext(f"TU3 {self.recording_note}")
             if self._next_wait_note > 1.0:  # a wait was announced: close it
                 log.info("autopilot heard on %s after %.0f s", self.config.machine.link, waited)
             return
@@ -311,7 +359,8 @@ class FollowService:
             self.notifier.watchdog()
             self._last_frames = stats.frames
         self._status(f"{self.pipeline.state.value}: {self.pipeline.reason} ({stats.fps:.1f} fps)"
-                     + ("" if alive else ", no new frames"))
+                     + ("" if alive else ", no new frames")
+                     + ("; not recording" if self.recording_note else ""))
         return alive
 
     def stop(self) -> None:

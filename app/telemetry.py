@@ -119,6 +119,7 @@ class Telemetry:
         self._commands_log = LogLimiter(log, rate=1.0, burst=5)  # a flood writes a few lines a second
         self._query_gate = TokenBucket(*QUERY_RATE)
         self.previews = 0
+        self.notes: tuple[str, ...] = ()  # standing remarks every status carries ("not recording: ...")
 
     @property
     def key_expressions(self) -> dict[str, str]:
@@ -188,6 +189,8 @@ class Telemetry:
             st = self._stats_provider()
             msg["frames"] = getattr(st, "frames", None)
         msg["commands"] = self.commands
+        if self.notes:
+            msg["notes"] = list(self.notes)
         return msg
 
     # ------------------------------------------------------------ commands

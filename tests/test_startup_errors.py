@@ -137,6 +137,8 @@ CASES: list[tuple[str, str | bytes, str]] = [
      "machine.zenoh.listen"),
     # The recorder's folder.
     ("record-dir-nul", "[machine]\nrecord_dir = \"{tmp}/fl\\u0000ights\"\n", "machine.record_dir"),
+    ("record-dir-proc", "[machine]\nrecord_dir = \"/proc/tu3-flights\"\n", "machine.record_dir"),
+    ("record-dir-under-a-file", "[machine]\nrecord_dir = \"{tmp}/key_bad/flights\"\n", "machine.record_dir"),
 ]
 
 
