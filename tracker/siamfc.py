@@ -140,7 +140,11 @@ class SiamFCTracker:
         raw = self.response_maps(frame)
         t1 = time.perf_counter()
         up = self.upscale_size
-        responses = np.stack([cv2.resize(r, (up, up), interpolation=cv2.INTER_CUBIC) for r in raw])
+        # cv2.resize is typed as returning an integer-or-float Mat; the maps are float (annotated so numpy's
+        # stubs accept the in-place scale penalty below)
+        responses: np.ndarray = np.stack(
+            [cv2.resize(r, (up, up), interpolation=cv2.INTER_CUBIC) for r in raw]
+        )
         half = p.scale_num // 2
         responses[:half] *= p.scale_penalty
         responses[half + 1 :] *= p.scale_penalty
