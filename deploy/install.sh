@@ -2,11 +2,12 @@
 # Install (or uninstall) TU-3 Follow on a Raspberry Pi: service user, venv under /opt, the wheel,
 # a default config that is never overwritten, udev rules, the systemd unit; then enable the service.
 #
-#   sudo deploy/install.sh [--wheel FILE] [--wheelhouse DIR] [--python PY] [--now]
+#   sudo deploy/install.sh [--wheel FILE] [--wheelhouse DIR] [--lock FILE] [--python PY] [--now]
 #   sudo deploy/install.sh --uninstall [--purge]
 #   deploy/install.sh --root /tmp/stage ...        # or DESTDIR=/tmp/stage: stage into a tree, touch nothing else
 #
-# Idempotent: running it twice gives the same tree; an existing /etc/tu3-follow/config.toml is kept.
+# Dependencies come from the lock, requirements/runtime-<machine>.txt (the Pi: runtime-aarch64.txt),
+# hashed. Idempotent: running it twice gives the same tree; an existing /etc/tu3-follow/config.toml is kept.
 # With --root/DESTDIR nothing outside that directory is changed: no user is created (the sysusers.d
 # file is installed so systemd-sysusers creates it on first boot), no udev reload, no daemon-reload;
 # the service is enabled with `systemctl --root` (a symlink in the tree) and the venv's scripts are
@@ -20,6 +21,7 @@ SRC="$(dirname "$HERE")"
 ROOT="${DESTDIR:-}"
 WHEEL=""
 WHEELHOUSE=""
+LOCK=""
 PYTHON="${PYTHON:-python3}"
 UNINSTALL=0
 PURGE=0
@@ -27,7 +29,7 @@ START_NOW=0
 NO_DEPS=0
 SYSTEMD_VERSION=""
 
-usage() { sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; }
 die() { echo "install.sh: $*" >&2; exit 1; }
 say() { echo "install.sh: $*"; }
 
@@ -37,6 +39,7 @@ while [ $# -gt 0 ]; do
         --root=*) ROOT="${1#*=}"; shift ;;
         --wheel) WHEEL="${2:?--wheel needs a file}"; shift 2 ;;
         --wheelhouse) WHEELHOUSE="${2:?--wheelhouse needs a directory}"; shift 2 ;;
+        --lock) LOCK="${2:?--lock needs a file}"; shift 2 ;;
         --python) PYTHON="${2:?--python needs an interpreter}"; shift 2 ;;
         --no-deps) NO_DEPS=1; shift ;;  # install only the wheel (tests; dependencies already present)
         --systemd-version) SYSTEMD_VERSION="${2:?}"; shift 2 ;;  # for staging for another systemd
@@ -135,8 +138,18 @@ fi
 PIP_ARGS=(--quiet --disable-pip-version-check --no-input)
 [ -n "$WHEELHOUSE" ] && PIP_ARGS+=(--no-index --find-links "$WHEELHOUSE")
 if [ "$NO_DEPS" = 0 ]; then
-    # Dependencies (binary wheels for aarch64, see tests/test_wheels_aarch64.py) ...
-    "$VENV/bin/python" -m pip install "${PIP_ARGS[@]}" "$WHEEL" || die "pip could not install $WHEEL's dependencies"
+    # Dependencies: exactly the lock's files (hashed binary wheels; the Pi's are checked by
+    # tests/test_wheels_aarch64.py and deploy/emulate-pi.sh), never a resolve of the day ...
+    if [ -z "$LOCK" ]; then
+        ARCH="$("$VENV/bin/python" -c 'import platform; print(platform.machine())')"
+        LOCK="$SRC/requirements/runtime-$ARCH.txt"
+    fi
+    [ -f "$LOCK" ] || die "no lock at $LOCK for this machine (make lock writes requirements/runtime-<machine>.txt)"
+    "$VENV/bin/python" -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else 1)' \
+        || die "the locks are for Python 3.11 (Raspberry Pi OS bookworm); $PYTHON is $("$PYTHON" -V 2>&1)"
+    say "installing the dependencies from $LOCK"
+    "$VENV/bin/python" -m pip install "${PIP_ARGS[@]}" --require-hashes --only-binary=:all: -r "$LOCK" \
+        || die "pip could not install the locked dependencies from $LOCK"
 fi
 # ... then always our wheel itself, so a rebuilt checkout with the same version number replaces the old code.
 "$VENV/bin/python" -m pip install "${PIP_ARGS[@]}" --no-deps --force-reinstall "$WHEEL" \
