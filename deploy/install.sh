@@ -107,6 +107,14 @@ command -v "$PYTHON" >/dev/null || die "no $PYTHON (Raspberry Pi OS: sudo apt in
     || die "$PYTHON is $("$PYTHON" -V 2>&1); TU-3 Follow needs Python >= 3.11"
 
 [ -z "$WHEEL" ] || [ -f "$WHEEL" ] || die "no wheel at $WHEEL"
+if [ "$NO_DEPS" = 0 ]; then  # the lock for this machine, checked before anything is changed
+    if [ -z "$LOCK" ]; then
+        LOCK="$SRC/requirements/runtime-$("$PYTHON" -c 'import platform; print(platform.machine())').txt"
+    fi
+    [ -f "$LOCK" ] || die "no lock at $LOCK for this machine (make lock writes requirements/runtime-<machine>.txt)"
+    "$PYTHON" -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else 1)' \
+        || die "the locks are for Python 3.11 (Raspberry Pi OS bookworm); $PYTHON is $("$PYTHON" -V 2>&1)"
+fi
 
 # 1. The service user: sysusers.d describes it; on the live system create it now.
 install -D -m 0644 "$HERE/$NAME.sysusers" "$SYSUSERS"
@@ -140,13 +148,6 @@ PIP_ARGS=(--quiet --disable-pip-version-check --no-input)
 if [ "$NO_DEPS" = 0 ]; then
     # Dependencies: exactly the lock's files (hashed binary wheels; the Pi's are checked by
     # tests/test_wheels_aarch64.py and deploy/emulate-pi.sh), never a resolve of the day ...
-    if [ -z "$LOCK" ]; then
-        ARCH="$("$VENV/bin/python" -c 'import platform; print(platform.machine())')"
-        LOCK="$SRC/requirements/runtime-$ARCH.txt"
-    fi
-    [ -f "$LOCK" ] || die "no lock at $LOCK for this machine (make lock writes requirements/runtime-<machine>.txt)"
-    "$VENV/bin/python" -c 'import sys; sys.exit(0 if sys.version_info[:2] == (3, 11) else 1)' \
-        || die "the locks are for Python 3.11 (Raspberry Pi OS bookworm); $PYTHON is $("$PYTHON" -V 2>&1)"
     say "installing the dependencies from $LOCK"
     "$VENV/bin/python" -m pip install "${PIP_ARGS[@]}" --require-hashes --only-binary=:all: -r "$LOCK" \
         || die "pip could not install the locked dependencies from $LOCK"

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import base64
 import configparser
 import contextlib
 import hashlib
 import os
+import platform
 import re
 import shutil
 import subprocess
 import sys
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -178,11 +181,58 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return whl
 
 
-def _install(root: Path, wheel: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+def _install(root: Path, wheel: Path, *extra: str, deps: bool = False) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHON": sys.executable}
     env.pop("DESTDIR", None)
+    no_deps = [] if deps else ["--no-deps"]
     return subprocess.run(["bash", str(DEPLOY / "install.sh"), "--root", str(root), "--wheel", str(wheel),
-                           "--no-deps", *extra], capture_output=True, text=True, env=env, timeout=600, check=False)
+                           *no_deps, *extra], capture_output=True, text=True, env=env, timeout=600, check=False)
+
+
+def _probe_wheel(folder: Path) -> Path:
+    """A dependency-free wheel, the one entry of a stand-in lock (the real runtime set is too big for a test)."""
+    files = {
+        "tu3_lock_probe.py": b"",
+        "tu3_lock_probe-1.0.dist-info/METADATA": b"Metadata-Version: 2.1\nName: tu3-lock-probe\nVersion: 1.0\n",
+        "tu3_lock_probe-1.0.dist-info/WHEEL":
+            b"Wheel-Version: 1.0\nGenerator: tests\nRoot-Is-Purelib: true\nTag: py3-none-any\n",
+    }
+    record = "".join(
+        f"{name},sha256={base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b'=').decode()},{len(data)}\n"
+        for name, data in files.items()) + "tu3_lock_probe-1.0.dist-info/RECORD,,\n"
+    path = folder / "tu3_lock_probe-1.0-py3-none-any.whl"
+    with zipfile.ZipFile(path, "w") as zf:
+        for name, data in files.items():
+            zf.writestr(name, data)
+        zf.writestr("tu3_lock_probe-1.0.dist-info/RECORD", record)
+    return path
+
+
+def test_install_takes_the_dependencies_from_a_hashed_lock(tmp_path: Path, wheel: Path) -> None:
+    house = tmp_path / "wheelhouse"
+    house.mkdir()
+    probe = _probe_wheel(house)
+    lock = tmp_path / "lock.txt"
+    lock.write_text(f"tu3-lock-probe==1.0 \\\n    --hash=sha256:{'0' * 64}\n")
+    root = tmp_path / "root"
+    res = _install(root, wheel, "--lock", str(lock), "--wheelhouse", str(house), deps=True)
+    assert res.returncode != 0, "a file whose hash is not the lock's is refused"
+    assert f"install.sh: pip could not install the locked dependencies from {lock}" in res.stderr
+    lock.write_text(f"tu3-lock-probe==1.0 \\\n    --hash=sha256:{hashlib.sha256(probe.read_bytes()).hexdigest()}\n")
+    res = _install(root, wheel, "--lock", str(lock), "--wheelhouse", str(house), deps=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert f"installing the dependencies from {lock}" in res.stdout
+    assert list((root / "opt/tu3-follow/venv/lib").glob("python3*/site-packages/tu3_lock_probe.py"))
+    res = _install(tmp_path / "r2", wheel, "--lock", str(tmp_path / "nope.txt"), deps=True)
+    assert res.returncode != 0 and f"no lock at {tmp_path / 'nope.txt'}" in res.stderr.strip().splitlines()[-1]
+
+
+def test_install_uses_this_machines_lock_by_default() -> None:
+    script = (DEPLOY / "install.sh").read_text()
+    assert "requirements/runtime-$(\"$PYTHON\" -c 'import platform; print(platform.machine())').txt" in script
+    assert "--require-hashes --only-binary=:all: -r \"$LOCK\"" in script
+    assert (ROOT / "requirements/runtime-aarch64.txt").is_file(), "the Pi's lock"
+    assert (ROOT / f"requirements/runtime-{platform.machine()}.txt").is_file() or platform.machine() != "x86_64"
 
 
 def _tree(root: Path) -> dict[str, str]:

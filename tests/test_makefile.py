@@ -1,4 +1,5 @@
-"""The Makefile's two installs: `make demo` the runtime set + plots, `make test`'s targets the developer set.
+"""The Makefile's two installs, both from the hashed locks in requirements/: `make demo` the runtime set +
+plots, `make test`'s targets the developer set; `make test-latest` the newest versions, without a lock.
 
 Run in a copy of the Makefile and pyproject.toml with a stand-in venv whose pip and python only print
 what they are asked (nothing is installed), so this checks the real make rules, quickly.
@@ -6,6 +7,7 @@ what they are asked (nothing is installed), so this checks the real make rules, 
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -21,6 +23,7 @@ def project(tmp_path: Path) -> Path:
         pytest.skip("make is not installed here")
     shutil.copy(ROOT / "Makefile", tmp_path)
     shutil.copy(ROOT / "pyproject.toml", tmp_path)
+    shutil.copytree(ROOT / "requirements", tmp_path / "requirements")
     bin_dir = tmp_path / ".venv" / "bin"
     bin_dir.mkdir(parents=True)
     for tool in ("pip", "python", "tu3-follow", "ruff", "mypy"):
@@ -39,7 +42,8 @@ def _make(project: Path, *targets: str) -> str:
 
 def test_demo_installs_the_runtime_set_only(project: Path) -> None:
     out = _make(project, "demo")
-    assert "PIP install -q -e .[plots]" in out
+    assert "PIP install -q --require-hashes -r requirements/runtime-x86_64.txt" in out
+    assert "PIP install -q --no-deps -e ." in out, "the project itself, its dependencies being the lock's"
     assert "dev" not in out and "train" not in out and "opencv-contrib" not in out
     assert "TU3-FOLLOW sim --demo" in out
     assert _make(project, "demo").count("PIP install") == 0, "installed once"
@@ -48,7 +52,12 @@ def test_demo_installs_the_runtime_set_only(project: Path) -> None:
 def test_the_developer_set_on_top_and_an_existing_developer_venv_is_kept(project: Path) -> None:
     _make(project, "demo")
     out = _make(project, "install")
-    assert "PIP install -q -e .[dev,train]" in out
+    assert "PIP install -q --require-hashes -r requirements/dev-x86_64.txt" in out
+    assert "PIP install -q --no-deps -e ." in out
+    # the OpenCV swap: the contrib wheel from its own hashed lock, not whatever version PyPI has today
+    assert "PIP uninstall -q -y opencv-python-headless" in out
+    assert "PIP install -q --no-deps --force-reinstall --require-hashes -r requirements/opencv-contrib-x86_64.txt" in out
+    assert "PIP install -q -e" not in out, "no unlocked resolve"
     assert (project / ".venv" / ".installed").is_file()
     again = _make(project, "demo")  # a developer venv is not swapped back to the plain runtime set
     assert "PIP install" not in again and "TU3-FOLLOW sim --demo" in again
@@ -58,3 +67,27 @@ def test_without_shared_the_data_commands_use_their_own_default(project: Path) -
     out = _make(project, "-n", "bench", "train")
     assert "--dataset" not in out and "--data " not in out and "--extra" not in out
     assert "tu3-follow bench  --trackers" in out.replace(".venv/bin/", "")
+
+
+def test_a_refreshed_lock_reinstalls(project: Path) -> None:
+    _make(project, "install")
+    assert "PIP install" not in _make(project, "install")
+    stamp = project / ".venv" / ".installed"
+    os.utime(stamp, (stamp.stat().st_mtime - 10,) * 2)  # `make lock` has written the lock since
+    os.utime(project / "requirements" / "dev-x86_64.txt")
+    assert "PIP install -q --require-hashes -r requirements/dev-x86_64.txt" in _make(project, "install")
+
+
+def test_lock_and_test_latest(project: Path) -> None:
+    uv = project / ".venv" / "bin" / "uv"
+    uv.write_text('#!/bin/sh\necho "UV $*"\n')
+    uv.chmod(0o755)
+    out = _make(project, "lock")
+    assert out.count("UV pip compile") == 4
+    assert "--python-platform aarch64-manylinux_2_36 --only-binary :all: pyproject.toml" in out
+    assert "--generate-hashes" in out and "--upgrade" in out
+    assert "--find-links /opt/wheels" in out, "torch 2.13.0+cpu from local disk"
+    latest = project / "latest"
+    out = _make(project, "-n", f"LATEST={latest}", "PY=false", "test-latest")
+    assert f"{latest}/bin/pip install -q -e '.[dev,train,plots]'" in out
+    assert "require-hashes" not in out.split("peers-opencv")[0], "the newest versions, no lock"
