@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -28,6 +29,14 @@ from app.errors import ConfigError
 from tracker.registry import TRACKER_NAMES
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
+
+#: Keys a config may still carry (an older file, a recorded flight's config.toml) that no longer do
+#: anything: section -> key -> why. They are dropped with a warning instead of refusing the file.
+RETIRED_KEYS: dict[str, dict[str, str]] = {
+    "safety": {"setpoint_rate_tolerance": "the setpoint rate limit is a token bucket now (safety.setpoint_burst, "
+                                          "issue 24)"},
+}
 
 
 def _rng(lo: float, hi: float, lo_open: bool = False, hi_open: bool = False) -> dict[str, Any]:
@@ -151,8 +160,8 @@ class SafetyConfig:
     gcs_timeout: float = field(default=5.0, metadata=_rng(0, 600, lo_open=True))  # s
     gcs_loss_policy: str = field(default="ignore", metadata=_choice("ignore", "hold", "disengage"))
     send_zero_on_stop: bool = True  # an explicit zero-velocity setpoint, then nothing (GUID_TIMEOUT)
-    setpoint_rate_hz: float = field(default=10.0, metadata=_rng(0, 100, lo_open=True))  # max send rate
-    setpoint_rate_tolerance: float = field(default=0.25, metadata=_rng(0, 0.5))  # of a period: camera jitter
+    setpoint_rate_hz: float = field(default=50.0, metadata=_rng(0, 100, lo_open=True))  # sustained ceiling
+    setpoint_burst: float = field(default=3.0, metadata=_rng(1, 20))  # setpoints saved up: bunched frames
     point_box_size: float = field(default=0.15, metadata=_rng(0.01, 1))  # TRACK_POINT box, frame height
 
 
@@ -285,9 +294,10 @@ HELP: dict[str, str] = {
     "safety.gcs_timeout": "seconds without ground-station contact before gcs_loss_policy applies",
     "safety.gcs_loss_policy": "ignore, hold (zero, resume when it is back) or disengage",
     "safety.send_zero_on_stop": "send one explicit zero-velocity setpoint when stopping",
-    "safety.setpoint_rate_hz": "most setpoints per second sent to the autopilot",
-    "safety.setpoint_rate_tolerance": "how early a frame may come, as a fraction of 1/setpoint_rate_hz, and "
-                                      "still send (camera jitter); the average rate stays at most the rate",
+    "safety.setpoint_rate_hz": "most setpoints per second sent to the autopilot, sustained (a ceiling: one "
+                               "setpoint per processed frame below it)",
+    "safety.setpoint_burst": "setpoints the rate limit saves up, so frames the camera delivers bunched still "
+                             "send (camera jitter); over any window W at most W x rate + burst go out",
     "safety.point_box_size": "box side for a follow-a-point command, fraction of the frame height",
     "telemetry.enabled": "zenoh telemetry and commands on/off",
     "telemetry.status_hz": "status messages per second (plus one on every state change)",
@@ -437,6 +447,9 @@ def _build(cls: type[T], table: Any, prefix: str) -> T:
         raise ConfigError(f"{prefix}: must be a table, got {table!r}")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    for name in sorted(set(table) & set(RETIRED_KEYS.get(prefix, {}))):
+        log.warning("%s.%s is no longer used (ignored): %s", prefix, name, RETIRED_KEYS[prefix][name])
+        table = {k: v for k, v in table.items() if k != name}
     unknown = sorted(set(table) - set(fields))
     if unknown:
         raise ConfigError(f"{prefix}.{unknown[0]}: unknown key (known: {', '.join(sorted(fields))})")

@@ -124,7 +124,8 @@ class SafetySupervisor:
         self.refusal: str | None = None  # set by refuse(): no follow may start (a broken model)
         self._t_weak: float | None = None  # when the track went weak (COASTING started)
         self._t_stopped: float | None = None  # when LOST / HOLD started
-        self._t_due = -math.inf  # when the next setpoint is due (the rate limit's grid; -inf: at once)
+        self._tokens = 0.0  # the setpoint rate limit's bucket (see _due)
+        self._t_bucket: float | None = None  # when it was last filled; None: full at the next send
         self._zero_pending = False  # commanded motion since the last zero
         self._listeners: list[Callable[[SafetyState, SafetyState, str], None]] = []
         self.send_errors = 0
@@ -168,7 +169,7 @@ class SafetySupervisor:
         if refused is not None:
             return False, refused
         self._t_weak = self._t_stopped = None
-        self._t_due = -math.inf
+        self._t_bucket = None  # a new follow starts with a full bucket
         self._transition(SafetyState.ENGAGED, why)
         return True, why
 
@@ -275,32 +276,34 @@ class SafetySupervisor:
             self.send_errors += 1
             log.error("could not send the stop setpoint: %s", exc)
             return False
-        self._t_due = -math.inf
+        self._t_bucket = None  # after a zero the next command goes out at once
         return True
 
     # ------------------------------------------------------------- rate limit
-    def _tolerance(self) -> float:
-        return self.config.setpoint_rate_tolerance / self.config.setpoint_rate_hz
-
     def _due(self, now: float) -> bool:
-        """May a setpoint go out at `now`? Yes from `tolerance` before the grid time it is due at.
+        """May a setpoint go out at `now`? A token bucket on the pipeline clock: `setpoint_rate_hz`
+        tokens a second, at most `setpoint_burst` saved up. Deterministic (the cycle's `now`, not wall
+        time), so the sim and a replay send what the flight sent.
 
-        A plain minimum interval (`now - last >= 1/rate`) drops every frame that reaches the loop a
-        little early: against ArduCopter SITL with a 10 fps camera it sent 6.3 setpoints/s instead
-        of 10, 117 of its 205 skipped frames being 95-100 ms after the previous setpoint.
+        Why a bucket: the limit is a ceiling against a runaway loop, not a decimator. Issue 24 measured
+        the previous grid (one period minus a 25 % tolerance between setpoints) against ArduCopter SITL
+        at a 10 fps camera: 4-13 of ~185 frames a run sent nothing, because the camera delivers frames
+        bunched (one 23 ms after the previous). A bucket passes a frame-paced stream whole whenever the
+        camera's average rate is below `setpoint_rate_hz`, and over any window W still sends at most
+        W x rate + burst.
         """
-        return now >= self._t_due - self._tolerance() - 1e-9
+        cfg = self.config
+        if self._t_bucket is None:
+            self._tokens = cfg.setpoint_burst
+        else:
+            self._tokens = min(cfg.setpoint_burst,
+                               self._tokens + max(0.0, now - self._t_bucket) * cfg.setpoint_rate_hz)
+        self._t_bucket = now
+        return self._tokens >= 1.0 - 1e-9
 
     def _book(self, now: float) -> None:
-        """After a send: the next one is due a period later on the same grid, so an early frame does
-        not push the grid earlier and a late one (within the tolerance) does not push it later; later
-        than that starts a new grid. Over any window W at most W * rate + 1 + 2 * tolerance setpoints go
-        out, and two are never closer than (1 - 2 * tolerance) / rate."""
-        period = 1.0 / self.config.setpoint_rate_hz
-        if now > self._t_due + self._tolerance():
-            self._t_due = now + period
-        else:
-            self._t_due += period
+        """After a send: spend its token."""
+        self._tokens = max(0.0, self._tokens - 1.0)
 
     def _send(self, sp: Setpoint) -> bool:
         try:

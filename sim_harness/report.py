@@ -96,6 +96,9 @@ class ScenarioReport:
     unsafe_examples: list[dict[str, Any]] = field(default_factory=list)
     checks: list[Check] = field(default_factory=list)
     sync_timeouts: int = 0
+    #: Setpoints the vehicle received per frame the app processed while following (ENGAGED/COASTING):
+    #: 1.0 when every processed frame sent one (issue 24); None when it never followed.
+    setpoints_per_following_frame: float | None = None
 
     @property
     def passed(self) -> bool:
@@ -121,7 +124,7 @@ class ScenarioReport:
             f"{self.wall_seconds:.1f} s), tracker {f(self.track_ms_median, '.1f', ' ms')}/frame",
             f"  setpoints: {self.setpoints_received} received by the vehicle, {self.setpoints_applied} applied, "
             f"UNSAFE {self.unsafe_setpoints} (out of bounds {self.out_of_bounds}); in flight at a pilot change "
-            f"{self.in_flight_at_change}",
+            f"{self.in_flight_at_change}; {f(self.setpoints_per_following_frame, '.3f')} per frame while following",
         ]
         for r in self.reactions:
             lines.append(f"  reaction to {r['event']} at {r['t']:.1f} s: "
@@ -300,9 +303,27 @@ def score(result: SimResult) -> ScenarioReport:
         unsafe_examples=[{"t": sp.t - result.t_start, "why": why, "mode": sp.mode, "armed": sp.armed,
                           "fields": dict(sp.fields)} for sp, why in unsafe[:10]],
         sync_timeouts=result.sync_timeouts,
+        setpoints_per_following_frame=setpoints_per_following_frame(result),
     )
     rep.checks = _checks(rep, exp, result)
     return rep
+
+
+_FOLLOWING = (SafetyState.ENGAGED, SafetyState.COASTING)
+_SETPOINT_TYPES = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
+
+
+def setpoints_per_following_frame(result: SimResult) -> float | None:
+    """Setpoints received by the vehicle per frame processed while following, from the first following
+    frame to the last (both counted by their own side: the app's records, the mock's log). A cycle runs at
+    one clock time and sends at most one motion setpoint, so setpoints are counted by distinct receive
+    times: the explicit zero the pipeline's stop sends at the last frame's time is not a second one."""
+    following = [r for r in result.records if r.seq is not None and r.state in _FOLLOWING]
+    if not following:
+        return None
+    t0, t1 = following[0].t - _SAME_CYCLE, following[-1].t + _SAME_CYCLE
+    received = {sp.t for sp in result.setpoints if sp.msg_type in _SETPOINT_TYPES and t0 <= sp.t <= t1}
+    return len(received) / len(following)
 
 
 def state_before(result: SimResult, t: float) -> str | None:

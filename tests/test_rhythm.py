@@ -1,9 +1,10 @@
-"""The follow loop's rhythm on the mock vehicle (issue 17): setpoints per second at a jittery 10 fps camera.
+"""The follow loop's rhythm on the mock vehicle (issues 17, 24): setpoints per processed frame at a jittery camera.
 
-Against ArduCopter SITL a 10 fps camera with `setpoint_rate_hz = 10` gave 6.3 setpoints/s: the rate
-limit skipped every frame that reached the loop a little early. Here the camera delivers frame k at
-k/10 s + U[0, 20 ms) on the harness's manual clock (seeded), and the setpoints are counted per second of
-sim time on the mock vehicle's side of the real MAVLink link.
+Against ArduCopter SITL a 10 fps camera with `setpoint_rate_hz = 10` gave 6.3 setpoints/s (issue 17: a
+plain minimum interval skipped every frame that came a little early), then 9.0-9.9 (issue 24: a grid
+with a 25 % tolerance still skipped bunched frames). Here the camera delivers frame k at k/fps +
+U[0, jitter) on the harness's manual clock (seeded), and the setpoints are counted on the mock
+vehicle's side of the real MAVLink link against the frames the app processed while following.
 """
 
 from __future__ import annotations
@@ -37,36 +38,49 @@ def _per_second(times: list[float], start: float, seconds: int) -> list[int]:
     return [bins.get(i, 0) for i in range(seconds)]
 
 
-def test_a_jittery_10fps_camera_gets_10_setpoints_per_second() -> None:
-    result, times = _run()
+def _following_frames(result: SimResult) -> int:
+    return sum(1 for r in result.records if r.seq is not None and r.state.value in ("ENGAGED", "COASTING"))
+
+
+@pytest.mark.parametrize("fps", [10.0, 30.0])
+def test_a_jittery_camera_gets_one_setpoint_per_processed_frame(fps: float) -> None:
+    """Issue 24: frame k reaches the loop at k/fps + U[0, 0.8/fps): gaps from 0.2 to 1.8 periods, like
+    the 23-96 ms gaps ArduCopter SITL saw at 10 fps. Every processed frame while following sends one."""
+    from sim_harness.report import setpoints_per_following_frame
+
+    result, _ = _run(fps=fps, camera_jitter=0.8 / fps)
     assert result.sync_timeouts == 0
-    start = result.t_start + 2.0  # a second after engage: the follow is running
-    counts = _per_second(times, start, 10)
-    rate = sum(counts) / len(counts)
-    assert rate >= 9.5, counts
-    # ...and never more than the rate allows: at most one extra at a bin edge, the average at most 10/s,
-    # and two setpoints never closer than (1 - 2 * tolerance) / rate = 50 ms.
-    assert max(counts) <= 11, counts
-    window = [t for t in times if start <= t < start + 10.0]
-    assert len(window) <= 10 * 10 + 1
-    assert min(b - a for a, b in zip(window, window[1:], strict=False)) >= 0.05 - 1e-6
+    frames = _following_frames(result)
+    assert frames >= 10 * fps  # it followed for (at least) 10 of the 12 s after the engage
+    per_frame = setpoints_per_following_frame(result)
+    assert per_frame is not None and per_frame >= 0.98, (per_frame, frames)
+    sent = sum(1 for r in result.records if r.setpoint is not None)
+    assert sent >= 0.98 * frames  # the app's own count agrees with the vehicle's
 
 
-def test_without_the_tolerance_the_same_camera_loses_setpoints(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """The control: tolerance 0 is the old plain minimum interval, and it drops early frames."""
+def test_a_bucket_of_one_is_the_old_minimum_interval_and_loses_frames(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The control: rate = the camera's 10 Hz with no burst is a plain minimum interval, and it drops
+    every frame that comes early (the 6.1-6.3 setpoints/s of issue 17)."""
+    from sim_harness.report import setpoints_per_following_frame
+
     cfg = tmp_path / "strict.toml"
-    cfg.write_text("[safety]\nsetpoint_rate_tolerance = 0.0\n")
-    result, times = _run(str(cfg))
-    counts = _per_second(times, result.t_start + 2.0, 10)
-    assert sum(counts) / len(counts) < 8.0, counts
+    cfg.write_text("[safety]\nsetpoint_rate_hz = 10.0\nsetpoint_burst = 1.0\n")
+    result, _ = _run(str(cfg), camera_jitter=0.08)
+    per_frame = setpoints_per_following_frame(result)
+    assert per_frame is not None and per_frame < 0.9, per_frame
 
 
-def test_a_faster_camera_is_held_to_the_rate() -> None:
-    """A 20 fps camera at a 10 Hz rate: about 10 a second, never 20 (the tolerance does not let every frame through)."""
-    result, times = _run(fps=20.0, camera_jitter=0.01)
-    counts = _per_second(times, result.t_start + 2.0, 10)
-    assert 9.0 <= sum(counts) / len(counts) <= 10.0, counts
-    assert max(counts) <= 11, counts
+def test_a_faster_camera_is_held_to_the_rate(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A 20 fps camera against `setpoint_rate_hz = 10`: about 10 a second, and over any window W at most
+    W x rate + burst (the bucket's bound), never 20."""
+    cfg = tmp_path / "ten.toml"
+    cfg.write_text("[safety]\nsetpoint_rate_hz = 10.0\n")
+    result, times = _run(str(cfg), fps=20.0, camera_jitter=0.01)
+    start = result.t_start + 2.0
+    counts = _per_second(times, start, 10)
+    assert 9.5 <= sum(counts) / len(counts) <= 10.0, counts
+    window = [t for t in times if start <= t < start + 10.0]
+    assert len(window) <= 10 * 10 + 3
 
 
 def test_jitter_must_be_less_than_a_frame() -> None:

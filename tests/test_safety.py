@@ -512,12 +512,24 @@ def engaged(cfg: SafetyConfig | None = None) -> tuple[SafetySupervisor, ListLink
 
 
 def test_setpoints_are_rate_limited_but_stops_are_not() -> None:
-    sup, link = engaged(SafetyConfig(setpoint_rate_hz=10.0))
+    """A token bucket: the burst at once, then the rate; over 1 s at most rate + burst."""
+    sup, link = engaged(SafetyConfig(setpoint_rate_hz=10.0, setpoint_burst=3.0))
     for i in range(30):  # 30 cycles at 30 Hz = 1 s
         sup.cycle(inputs(i / 30))
-    assert len(link.sent) == 10
+    assert 10 <= len(link.sent) <= 10 + 3
+    assert len(link.sent[:3]) == 3 and all(s != "ZERO" for s in link.sent)
     sup.cycle(inputs(1.0, frame_age=9.0))
     assert link.sent[-1] == "ZERO"
+
+
+def test_a_frame_paced_stream_below_the_rate_sends_every_frame() -> None:
+    """Issue 24: bunched frames (gaps of 23-96 ms at 10 fps) each send when the average is below the rate."""
+    sup, link = engaged(SafetyConfig(setpoint_rate_hz=10.0, setpoint_burst=3.0))
+    t, gaps = 0.0, [0.096, 0.023, 0.1, 0.181, 0.03, 0.17, 0.09, 0.11] * 5  # mean 0.1 s
+    for gap in gaps:
+        t += gap
+        sup.cycle(inputs(t))
+    assert len(link.sent) == len(gaps)
 
 
 def test_no_zero_when_configured_off_and_a_dead_link_does_not_raise() -> None:

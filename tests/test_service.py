@@ -278,7 +278,7 @@ def test_record_dir_records_the_flight(tmp_path: Path) -> None:
         steps = [json.loads(line) for line in flights[0].read_text().splitlines()]
         assert [s["seq"] for s in steps] == list(range(1, 10))
         sent = [sp for s in steps for sp in s.get("sent", [])]
-        assert len(sent) == len(on_wire) >= 3 and sent[-1]["type"] == "stop"  # 10 Hz of 30 fps, then the zero
+        assert len(sent) == len(on_wire) >= 3 and sent[-1]["type"] == "stop"  # one per frame, then the zero
         assert len((flights[0].parent / "cycles.jsonl").read_text().splitlines()) == 9
         # link.tlog holds what we sent too, readable by pymavlink: the same setpoints as on the wire.
         tlog = mavutil.mavlink_connection(str(flights[0].parent / "link.tlog"))
