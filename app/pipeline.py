@@ -35,9 +35,11 @@ from app.errors import ConfigError, PipelineError
 from app.records import CycleRecord, SafetyDecision, SafetyState, Setpoint, TargetEstimate
 from app.safety import CycleInputs, SafetySupervisor
 from app.smoother import Smoother
+from drivers.camera_protocol import TrackAnswer
 from drivers.clock import Clock
+from drivers.errors import LinkError
 from drivers.frames import Frame, FrameSource
-from drivers.rate_limit import TokenBucket
+from drivers.rate_limit import NoticeThrottle, TokenBucket
 from drivers.vehicle import TrackCommand, TrackCommandKind, VehicleState
 from tracker.base import Box, Tracker, TrackerError, TrackResult
 
@@ -119,6 +121,8 @@ class FollowPipeline:
         self.supervisor = SafetySupervisor(config.safety, config.controller, link)
         self._commands = CommandQueue()
         self._buckets: dict[tuple[str, str], TokenBucket] = {}  # (kind, source) -> its rate limit
+        self._refusal_notices = NoticeThrottle(rate=1.0, burst=3)
+        self._camera_announced = False  # the link's camera component advertised (first frame in)
         self._init_frame: Frame | None = None  # the frame the tracker was last initialised on
         self._follows_replaced = 0
         self._rate_limited = 0
@@ -150,7 +154,7 @@ class FollowPipeline:
 
     def attach_link_handlers(self) -> None:
         """Let the link's MAVLink camera commands engage/stop us and its GCS heartbeats count as contact."""
-        self.link.set_track_handler(self.engage)
+        self.link.set_track_handler(self.answer)
         if hasattr(self.link, "on"):
             self.link.on("HEARTBEAT", self._on_heartbeat)
 
@@ -199,31 +203,62 @@ class FollowPipeline:
     def engage(self, cmd: TrackCommand) -> tuple[bool, str]:
         """Start following what `cmd` points at (or stop, for a STOP command). Any thread.
 
-        Answers at once from what can be checked now (command well-formed, vehicle in the expected
-        mode, armed, heartbeat fresh); the tracker is initialised at the start of the next step().
+        Answers at once from what can be checked now (command well-formed, a fresh frame, vehicle in
+        the expected mode, armed, heartbeat fresh); the tracker is initialised at the start of the next
+        step(). `answer()` says the same with whether a refusal is for now only.
         """
+        a = self.answer(cmd)
+        return a.accepted, a.reason
+
+    def answer(self, cmd: TrackCommand) -> TrackAnswer:
+        """`engage()` as the MAVLink camera component wants it: a refusal that waiting can fix (no frame
+        yet, frames stale, the vehicle not in the expected mode, disarmed, silent, rate limited) has
+        `retry`, and is answered MAV_RESULT_TEMPORARILY_REJECTED, never DENIED (issue 24: QGroundControl's
+        first engage, 80 ms before the first frame, was DENIED: "will never work")."""
         self.note_gcs()
         if cmd.kind is TrackCommandKind.STOP:
-            return self.disengage(f"stop from {cmd.source}")
+            return TrackAnswer(*self.disengage(f"stop from {cmd.source}"))
         bad = check_command(cmd)
         if bad is not None:
-            return False, bad
+            return TrackAnswer(False, bad)
         size = self.frame_size
         if size is None:
-            return False, "cannot follow: no camera frame yet"
+            return TrackAnswer(False, "cannot follow: no camera frame yet", retry=True)
         bad = check_track(cmd, size, self.config.safety.point_box_size)
         if bad is not None:
-            return False, bad
-        refused = self.supervisor.can_engage(self.link.state, self.clock.now())
+            return TrackAnswer(False, bad)
+        now = self.clock.now()
+        if self.supervisor.refusal is not None:
+            return TrackAnswer(False, f"cannot follow: {self.supervisor.refusal}")
+        refused = self.supervisor.can_engage(self.link.state, now)
         if refused is not None:
-            return False, f"cannot follow: {refused}"
+            return TrackAnswer(False, f"cannot follow: {refused}", retry=True)
+        frame = self.latest_frame
+        age = now - frame.t_capture if frame is not None else math.inf
+        if not age <= self.config.safety.max_frame_age:
+            return TrackAnswer(False, f"cannot follow: camera frames stale ({age:.2f} s > "
+                                      f"{self.config.safety.max_frame_age:g} s)", retry=True)
         if not self._allow("follow", cmd.source):
-            return False, f"rate limited: at most {self._rates['follow'][0]:g} follows per second from {cmd.source}"
+            return TrackAnswer(False, f"rate limited: at most {self._rates['follow'][0]:g} follows per second "
+                                      f"from {cmd.source}", retry=True)
         replaced = self._commands.put_follow(cmd)
         if replaced:
             with self._lock:
                 self._follows_replaced += 1
-        return True, f"follow accepted ({cmd.kind.value} from {cmd.source})"
+        return TrackAnswer(True, f"follow accepted ({cmd.kind.value} from {cmd.source})")
+
+    def notify_refusal(self, source: str, reason: str) -> None:
+        """A command from `source` (zenoh, the browser through zenoh) was refused: say why in a STATUSTEXT
+        too, so a QGroundControl on the same vehicle sees it (throttled). MAVLink's own refusals are
+        told by the link, which answered them."""
+        held = self._refusal_notices.take()
+        if held is None:
+            return
+        text = f"TU3 refused {source} command: {reason}" + (f" (+{held} more refused)" if held else "")
+        try:
+            self.link.statustext(short(text, 150))
+        except LinkError as exc:
+            log.warning("STATUSTEXT not sent: %s", exc)
 
     def disengage(self, reason: str) -> tuple[bool, str]:
         """Stop following at the next step (zero setpoint). Any thread; never rate-limited."""
@@ -279,6 +314,11 @@ class FollowPipeline:
             with self._lock:
                 self._frame = frame
                 self._frame_size = (w, h)
+            if not self._camera_announced:  # only now can a ground station's engage be served
+                self._camera_announced = True
+                ready = getattr(self.link, "camera_ready", None)
+                if ready is not None:
+                    ready(w, h)
         notes = self._apply_commands(now)
         vehicle: VehicleState = self.link.state
         result: TrackResult | None = None

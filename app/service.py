@@ -85,7 +85,8 @@ def link_config(config: AppConfig, video: Any = None) -> Any:
                           target_component=m.target_component, signing_key_path=m.signing_key or None,
                           signing_key_shared=m.signing_key_shared,
                           camera_info=CameraInfo(resolution_h=m.camera_width, resolution_v=m.camera_height,
-                                                 video=video))
+                                                 video=video),
+                          camera_ready_at_start=False)  # advertised on the first frame (issue 24)
     except LinkError as exc:
         raise ConfigError(f"machine.link: {exc}") from exc
 

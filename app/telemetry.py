@@ -221,6 +221,9 @@ class Telemetry:
             self._commands_log.log(logging.INFO, "accepted", "zenoh command: %s", reason)
         else:
             self._commands_log.log(logging.WARNING, "refused", "zenoh command refused: %s", reason)
+            notify = getattr(self._target, "notify_refusal", None)
+            if notify is not None:  # QGroundControl on the same vehicle sees why as well (issue 24)
+                notify("zenoh", reason)
         try:
             query.reply(query.key_expr, json.dumps({"accepted": accepted, "reason": reason, "state": state}))
         except Exception as exc:  # noqa: BLE001 - the asker went away; nothing else to do

@@ -24,7 +24,11 @@ Bad input (NaN, corners outside 0..1, x2 <= x1, unknown command) is answered wit
 and a log line (rate-limited: a flood writes a few lines a second) and changes nothing; every command
 gets its COMMAND_ACK, never silence. The geometry rule a follow must pass on the frame (the minimum box
 in pixels, the same for every command path) is the app's, in app/command_rules.py, applied by the
-track handler; its refusal comes back here as MAV_RESULT_DENIED.
+track handler; its refusal comes back here as MAV_RESULT_DENIED, or TEMPORARILY_REJECTED when the
+handler says it will work later (`TrackAnswer.retry`). A component built with `ready=False` is
+silent (no heartbeat) and answers every command but a stop TEMPORARILY_REJECTED until `set_ready()`:
+the service makes it ready on the first camera frame, so a ground station that engages as soon as the
+camera appears is served (issue 24).
 
 Why not mavsdk's CameraServer (measured with mavsdk 4.1 against a pymavlink ground station): it
 answers REQUEST_MESSAGE with flags 1536 and streams the status, but it passes NaN, x2 < x1 and
@@ -37,6 +41,7 @@ this small module implements the five commands.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -50,11 +55,29 @@ from drivers.vehicle import TrackCommand, TrackCommandKind
 
 logger = logging.getLogger(__name__)
 
-TrackHandler = Callable[[TrackCommand], tuple[bool, str]]
-"""Called for each valid tracking command; returns (accepted, reason). The ACK follows its answer."""
 
-#: Tracking commands per second (sustained, burst) passed to the handler; past it they are DENIED at
-#: once, unparsed by the app (MAV_CMD_CAMERA_STOP_TRACKING always passes). QGroundControl sends one per
+
+@dataclass(frozen=True, slots=True)
+class TrackAnswer:
+    """The app's answer to a tracking command. `retry` = it cannot be served yet but will be (no frame
+    yet, the vehicle not in the expected mode, rate limited): MAV_RESULT_TEMPORARILY_REJECTED, so a
+    ground station knows to try again. A refusal without `retry` (a box that breaks the rules, a model
+    that failed its self-check) is MAV_RESULT_DENIED: the same command will never work."""
+
+    accepted: bool
+    reason: str = ""
+    retry: bool = False
+
+
+TrackHandler = Callable[[TrackCommand], "tuple[bool, str] | TrackAnswer"]
+"""Called for each valid tracking command; returns a TrackAnswer (or the older (accepted, reason): a
+refusal is then DENIED). The ACK follows its answer."""
+
+#: Why every command but a stop is TEMPORARILY_REJECTED before `set_ready()` (the first frame).
+NOT_READY = "camera not ready: no frame yet, try again"
+
+#: Tracking commands per second (sustained, burst) passed to the handler; past it they are
+#: TEMPORARILY_REJECTED at once, unparsed by the app (MAV_CMD_CAMERA_STOP_TRACKING always passes). QGroundControl sends one per
 #: click or drag; issue 17 sent 1,000 a second.
 TRACK_RATE = (50.0, 50)
 
@@ -176,7 +199,8 @@ class CameraTrackingComponent:
     })
 
     def __init__(self, info: CameraInfo | None = None, status_hz: float = 0.0,
-                 time_boot_ms: Callable[[], int] = lambda: 0) -> None:
+                 time_boot_ms: Callable[[], int] = lambda: 0, ready: bool = True) -> None:
+        """`ready=False`: the component is not advertised and answers "not yet" until `set_ready()`."""
         if not (math.isfinite(status_hz) and status_hz >= 0):
             raise ValueError(f"status_hz must be >= 0, got {status_hz}")
         self.info = info or CameraInfo()
@@ -191,6 +215,27 @@ class CameraTrackingComponent:
         self.commands = 0  # every command handled (each one answered with a COMMAND_ACK by the link)
         self._limited = LogLimiter(logger, rate=1.0, burst=5)  # a flood writes a few lines a second
         self._track_gate = TokenBucket(*TRACK_RATE)
+        self._ready = ready
+
+    @property
+    def ready(self) -> bool:
+        """Whether the component can serve (heartbeat and CAMERA_INFORMATION go out only then)."""
+        with self._lock:
+            return self._ready
+
+    def set_ready(self, resolution: tuple[int, int] | None = None) -> bool:
+        """The first frame is in: advertise from now on, with the frame's real size in CAMERA_INFORMATION.
+        Returns True when this call made the component ready (the link then heartbeats at once).
+
+        Why (issue 24): the component used to heartbeat from start-up while the service was still
+        loading its model; QGroundControl engaged as soon as it appeared and got DENIED, 80 ms before the
+        first frame. A ground station now sees the camera only once a follow can be served."""
+        with self._lock:
+            if resolution is not None and (self.info.resolution_h, self.info.resolution_v) != resolution:
+                self.info = dataclasses.replace(self.info, resolution_h=int(resolution[0]),
+                                                resolution_v=int(resolution[1]))
+            was, self._ready = self._ready, True
+        return not was
 
     # ---- wiring -------------------------------------------------------------------------------
     def set_track_handler(self, handler: TrackHandler | None) -> None:
@@ -232,6 +277,8 @@ class CameraTrackingComponent:
         return outcome
 
     def _handle(self, command: int, params: Sequence[float]) -> CommandOutcome:
+        if not self.ready and command != mavlink.MAV_CMD_CAMERA_STOP_TRACKING:  # a stop is always served
+            return CommandOutcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, NOT_READY)
         if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             outcome = self._request_message(params)
         elif command == mavlink.MAV_CMD_REQUEST_CAMERA_INFORMATION:  # pre-2020 ground stations
@@ -321,7 +368,7 @@ class CameraTrackingComponent:
 
     def _track(self, command: int, params: Sequence[float]) -> CommandOutcome:
         if command != mavlink.MAV_CMD_CAMERA_STOP_TRACKING and not self._track_gate.take():
-            return CommandOutcome(mavlink.MAV_RESULT_DENIED,
+            return CommandOutcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
                                   f"rate limited: at most {TRACK_RATE[0]:g} tracking commands per second")
         try:
             cmd = parse_track_command(command, params)
@@ -332,12 +379,16 @@ class CameraTrackingComponent:
         if handler is None:
             return CommandOutcome(mavlink.MAV_RESULT_DENIED, "no tracker attached")
         try:
-            ok, reason = handler(cmd)
+            answer = handler(cmd)
         except Exception as e:  # the app's handler failed: say so to the ground station, keep the link alive
             self._limited.log(logging.ERROR, "handler", "track handler raised on %s", cmd, exc_info=True)
             return CommandOutcome(mavlink.MAV_RESULT_FAILED, f"track handler error: {e}")
-        if not ok:
-            return CommandOutcome(mavlink.MAV_RESULT_DENIED, reason or "refused by the tracker")
+        if not isinstance(answer, TrackAnswer):
+            answer = TrackAnswer(bool(answer[0]), answer[1])
+        reason = answer.reason
+        if not answer.accepted:
+            result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED if answer.retry else mavlink.MAV_RESULT_DENIED
+            return CommandOutcome(result, reason or "refused by the tracker")
         with self._lock:
             self._mode = {
                 TrackCommandKind.RECTANGLE: mavlink.CAMERA_TRACKING_MODE_RECTANGLE,
@@ -349,7 +400,8 @@ class CameraTrackingComponent:
 
     # ---- messages -----------------------------------------------------------------------------
     def information_message(self) -> mavlink.MAVLink_camera_information_message:
-        i = self.info
+        with self._lock:
+            i = self.info
         return mavlink.MAVLink_camera_information_message(
             self._time_boot_ms(), _fixed(i.vendor, 32), _fixed(i.model, 32), i.firmware_version,
             i.focal_length_mm, i.sensor_size_h_mm, i.sensor_size_v_mm, i.resolution_h, i.resolution_v,

@@ -35,7 +35,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from drivers.camera_protocol import CameraInfo, CameraTrackingComponent, TrackHandler
 from drivers.clock import Clock
 from drivers.errors import LinkConfigError, LinkError
-from drivers.rate_limit import LogLimiter
+from drivers.rate_limit import LogLimiter, NoticeThrottle
 from drivers.signing import UnsignedPolicy, load_key
 from drivers.vehicle import AttitudeTarget, GimbalPitchYaw, Setpoint, VehicleState, VelocityYawRate
 
@@ -94,6 +94,9 @@ class LinkConfig:
     signing_key_shared: bool = False  # accept a key file group/others may read (drivers.signing.load_key)
     tracking_status_hz: float = 0.0
     camera_info: CameraInfo = field(default_factory=CameraInfo)
+    #: False: the camera component stays silent (no heartbeat) and answers "not yet" until
+    #: `MavLink.camera_ready()` (the service calls it on the first frame; issue 24).
+    camera_ready_at_start: bool = True
 
     def __post_init__(self) -> None:
         if not self.url:
@@ -203,7 +206,10 @@ class MavLink:
         self._last_vehicle_hb = float("-inf")
         self._text_id = 0  # STATUSTEXT chunk group id, 1..65535
         self._vehicle_seen = threading.Event()
-        self.camera = CameraTrackingComponent(config.camera_info, config.tracking_status_hz, self._time_boot_ms)
+        self.camera = CameraTrackingComponent(config.camera_info, config.tracking_status_hz, self._time_boot_ms,
+                                              ready=config.camera_ready_at_start)
+        self._heartbeat_now = threading.Event()  # the camera became ready: advertise it without waiting
+        self._refusal_notices = NoticeThrottle(rate=1.0, burst=3)
         self._key = (load_key(config.signing_key_path, allow_shared=config.signing_key_shared)
                      if config.signing_key_path else None)
         self.on("HEARTBEAT", self._on_heartbeat)
@@ -328,6 +334,14 @@ class MavLink:
         (check and queue the work; do not init a tracker in it). Only valid commands reach it.
         """
         self.camera.set_track_handler(fn)
+
+    def camera_ready(self, width: int, height: int) -> None:
+        """The first frame (`width` x `height`) is in: the camera component heartbeats from now on (the
+        first at once) and CAMERA_INFORMATION carries that size. Later calls change nothing."""
+        if self.camera.set_ready((width, height)):
+            self._heartbeat_now.set()
+            logger.info("camera component (%d, %d) advertised: first frame %dx%d in", self.config.system_id,
+                        self.config.camera_component_id, width, height)
 
     def set_tracking_status(self, active: bool, box_norm: tuple[float, float, float, float] | None) -> None:
         """Feed CAMERA_TRACKING_IMAGE_STATUS: `box_norm` is (x1, y1, x2, y2), normalised 0..1 corners."""
@@ -547,6 +561,9 @@ class MavLink:
         next_status = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
+            if self._heartbeat_now.is_set():
+                self._heartbeat_now.clear()
+                next_hb = now
             if now >= next_hb:
                 self._send_heartbeats()
                 next_hb = max(next_hb + hb_period, now)
@@ -563,6 +580,8 @@ class MavLink:
         try:
             self._send(lambda mav: mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                       mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+            if not self.camera.ready:  # advertised only once it can serve (camera_ready)
+                return
             self._send(lambda mav: mav.heartbeat_send(mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                       mavlink.MAV_STATE_ACTIVE), self.config.camera_component_id)
         except LinkError:
@@ -630,9 +649,25 @@ class MavLink:
             self._ack(msg, outcome.result, self.config.camera_component_id)
             for reply in outcome.replies:
                 self._send_msg(reply, self.config.camera_component_id)
+            if outcome.result in _REFUSALS:
+                self._tell_refusal(int(msg.command), outcome)
         elif msg.target_component == self.config.component_id:
             _limited.log(logging.WARNING, "unsupported", "command %d to the onboard computer: unsupported", msg.command)
             self._ack(msg, mavlink.MAV_RESULT_UNSUPPORTED, self.config.component_id)
+
+    def _tell_refusal(self, command: int, outcome: Any) -> None:
+        """A refused ground-station command as a STATUSTEXT (WARNING) with its reason, so QGroundControl
+        shows why and not a bare refusal (issue 24); throttled, a flood says how many it held back."""
+        held = self._refusal_notices.take()
+        if held is None:
+            return
+        name = _command_name(command).removeprefix("MAV_CMD_").replace("CAMERA_", "")
+        later = " (not yet)" if outcome.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED else ""
+        text = f"TU3 refused {name}{later}: {outcome.reason}"
+        if held:
+            text += f" (+{held} more refused)"
+        with contextlib.suppress(LinkError):
+            self.statustext(text[:150], mavlink.MAV_SEVERITY_WARNING)
 
     def _ack(self, msg: Any, result: int, component: int) -> None:
         self._send(lambda mav: mav.command_ack_send(int(msg.command), result, 0, 0, msg.get_srcSystem(),
@@ -709,6 +744,15 @@ def _require_finite(sp: object, names: tuple[str, ...]) -> None:
         v = getattr(sp, n)
         if not math.isfinite(v):
             raise LinkError(f"{type(sp).__name__}.{n} is {v}; refusing to send a non-finite setpoint")
+
+
+#: COMMAND_ACK results that refuse an operator's command (UNSUPPORTED is a ground station probing).
+_REFUSALS = frozenset({mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED})
+
+
+def _command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"command {command}"
 
 
 def _result_name(result: int | None) -> str:

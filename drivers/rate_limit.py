@@ -76,3 +76,23 @@ class LogLimiter:
         """Lines of `kind` held back since the last one written."""
         with self._lock:
             return self._held.get(kind, 0)
+
+
+class NoticeThrottle:
+    """At most `burst` notices at once and `rate` a second after that, for one kind of notice (the
+    STATUSTEXT of a refused ground-station command: a flood of 1,000 follows a second must not become
+    1,000 STATUSTEXTs on a 57,600 baud radio). `take()` answers how many were held back before this one
+    (say so in the text), or None: hold this one back too."""
+
+    def __init__(self, rate: float = 1.0, burst: int = 3, clock: Callable[[], float] = time.monotonic) -> None:
+        self._bucket = TokenBucket(rate, burst, clock)
+        self._held = 0
+        self._lock = threading.Lock()
+
+    def take(self) -> int | None:
+        with self._lock:
+            if not self._bucket.take():
+                self._held += 1
+                return None
+            held, self._held = self._held, 0
+            return held

@@ -158,7 +158,8 @@ def test_fuzz_mavlink_parameters_are_acked_and_accepted_boxes_obey_the_minimum(
     rig, g = mrig
     rig.clock.advance(0.2)  # the follow rate limit refills (pipeline clock)
     result = g.command(command, params)
-    assert result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED), (command, params, result)
+    assert result in (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED), (
+        command, params, result)
     if result == mavlink.MAV_RESULT_ACCEPTED and command == RECT:
         x1, y1, x2, y2 = params
         assert (x2 - x1) * W >= MIN_BOX_PX - 1e-3 and (y2 - y1) * H >= MIN_BOX_PX - 1e-3
