@@ -21,8 +21,10 @@ log = logging.getLogger(__name__)
 
 OPENCV_PEERS = ("kcf", "csrt", "mil", "mosse", "medianflow")
 SIAMFC_PEERS = ("siamfc", "siamfc-fd30")
-BOBBY2_NAMES = ("bobby2", "bobby2-int8", "bobby2-paper")
-TRACKER_NAMES: tuple[str, ...] = (*OPENCV_PEERS, "nano", "vittrack", *SIAMFC_PEERS, "null", *BOBBY2_NAMES)
+BOBBY2_NAMES = ("bobby2", "bobby2-int8")
+#: The paper's BOBBY2 built on SiamFC (tracker/paper/): its own runtime, not the pi one of BOBBY2_NAMES.
+PAPER_NAMES = ("bobby2-paper", "bobby2-paper-fd30")
+TRACKER_NAMES: tuple[str, ...] = (*OPENCV_PEERS, "nano", "vittrack", *SIAMFC_PEERS, "null", *BOBBY2_NAMES, *PAPER_NAMES)
 
 #: Environment variable overriding the NanoTrack v2 model folder.
 NANO_DIR_ENV = "TU3_NANOTRACK_DIR"
@@ -128,6 +130,8 @@ def build_tracker(
         return build_siamfc(key, threads=threads)
     if key in BOBBY2_NAMES:
         return _build_bobby2(key, threads, bobby2_model, bobby2_params or {})
+    if key in PAPER_NAMES:
+        return _build_paper(key, threads, bobby2_model, bobby2_params or {})
     raise TrackerUnavailable(f"{name}: unknown tracker (known: {', '.join(TRACKER_NAMES)})")
 
 
@@ -154,3 +158,20 @@ def _build_bobby2(variant: str, threads: int, model: Path | None = None, overrid
         extra["model"] = stem
     custom: Tracker = build(variant, threads=threads, params=variant_params(variant, **extra))
     return custom
+
+
+def _build_paper(name: str, threads: int, model: Path | None, overrides: Mapping[str, Any]) -> Tracker:
+    """bobby2-paper(-fd30): SiamFC + the paper's parts; `bobby2_params` (eval's ``--set``) map onto its own
+    few settings (tracker/paper/params.py OVERRIDE_NAMES), `bobby2_model` names an objectness head."""
+    from dataclasses import replace
+
+    from tracker.paper import PaperParamsError, build_paper, paper_params
+
+    try:
+        params = paper_params(name, overrides)
+    except PaperParamsError as exc:  # a --set it cannot honour: skip this tracker with the reason, run the rest
+        raise TrackerUnavailable(str(exc)) from exc
+    if model is not None:
+        params = replace(params, objectness=Path(model))
+    paper: Tracker = build_paper(name, threads=threads, params=params)
+    return paper

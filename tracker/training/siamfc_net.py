@@ -12,6 +12,13 @@ the graphs here take the project's raw BGR crops and flip the channels inside.
 runtime peer (tracker/siamfc.py) runs: ``<name>.exemplar.onnx`` (z [1,3,127,127] -> kernel) and
 ``<name>.search.onnx`` (x [S,3,255,255], kernel -> response [S,1,17,17] = 0.001 * xcorr, SiamFC's
 head). The weights are research-use data: the graphs go to a cache, never into the repository.
+
+``--paper`` writes instead the search graph of `bobby2-paper` (tracker/paper/): ``<name>.paper.onnx``,
+x [S,3,255,255] and kernels [K,C,6,6] (the β buffered exemplars, K dynamic) -> ``response``
+[S,K,17,17] (the same 0.001 * xcorr per exemplar, so with K = 1 it is SiamFC's map) and ``energy``
+[S,1,17,17] (sum of squared search features under each 6x6 window: the patch norms the objectness
+features need for a cosine similarity, at 1/C of the correlation's cost). One backbone pass serves
+every exemplar: the buffer costs correlations, not extra forward passes.
 """
 
 from __future__ import annotations
@@ -127,6 +134,38 @@ class _Search(nn.Module):
         return F.conv2d(self.net(self.rgb(x)), kernel) * OUT_SCALE
 
 
+class _PaperSearch(nn.Module):
+    """x [S,3,255,255], kernels [K,C,6,6] -> (response [S,K,17,17], energy [S,1,17,17])."""
+
+    def __init__(self, net: SiamFCAlexNet) -> None:
+        super().__init__()
+        self.net = net
+        self.rgb = BGRToRGB()
+        self.ones: torch.Tensor
+        self.register_buffer("ones", torch.ones(1, net.out_channels, 6, 6))
+
+    def forward(self, x: torch.Tensor, kernels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        feat = self.net(self.rgb(x))
+        return F.conv2d(feat, kernels) * OUT_SCALE, F.conv2d(feat * feat, self.ones)
+
+
+def export_paper_search(weights: Path, path: Path) -> None:
+    """Write bobby2-paper's multi-exemplar search graph (opset 17) of the SiamFC net in `weights`."""
+    net = load_siamfc(weights)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    x = torch.rand(3, 3, 255, 255) * 255
+    kernels = torch.rand(4, net.out_channels, 6, 6)
+    tmp = path.with_name(path.name + ".tmp")
+    with torch.no_grad():
+        torch.onnx.export(
+            _PaperSearch(net).eval(), (x, kernels), str(tmp), dynamo=False, opset_version=17,
+            input_names=["x", "kernels"], output_names=["response", "energy"],
+            dynamic_axes={"x": {0: "scales"}, "kernels": {0: "exemplars"}, "response": {0: "scales", 1: "exemplars"},
+                          "energy": {0: "scales"}},
+        )
+    tmp.replace(path)
+
+
 def export_siamfc(weights: Path, exemplar_path: Path, search_path: Path) -> None:
     """Write the exemplar and search graphs (opset 17) of the SiamFC net in `weights`."""
     net = load_siamfc(weights)
@@ -158,15 +197,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weights", type=Path, required=True, help="siamfc-pytorch .pth (backbone.convN.* keys)")
     parser.add_argument("--out", type=Path, required=True, help="folder for <name>.exemplar.onnx and <name>.search.onnx")
     parser.add_argument("--name", required=True, help="file stem inside --out")
+    parser.add_argument("--paper", action="store_true",
+                        help="write <name>.paper.onnx, bobby2-paper's multi-exemplar search graph, instead")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(1)
     try:
-        export_siamfc(args.weights, args.out / f"{args.name}.exemplar.onnx", args.out / f"{args.name}.search.onnx")
+        if args.paper:
+            export_paper_search(args.weights, args.out / f"{args.name}.paper.onnx")
+        else:
+            export_siamfc(args.weights, args.out / f"{args.name}.exemplar.onnx", args.out / f"{args.name}.search.onnx")
     except TrainingError as exc:
         print(f"siamfc conversion: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {args.out / args.name}.exemplar.onnx and .search.onnx")
+    print(f"wrote {args.out / args.name}." + ("paper.onnx" if args.paper else "exemplar.onnx and .search.onnx"))
     return 0
 
 
