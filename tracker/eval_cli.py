@@ -17,20 +17,21 @@ from tracker.base import TrackerError
 from tracker.datasets import DatasetError, Sequence, default_dataset, open_dataset
 from tracker.evaluation import environment, evaluate_many, format_table, positive_int
 
-SPLITS = ("train", "validation", "dev", "test")
+SPLITS = ("train", "validation", "dev", "test", "aerial")
 
 
 def in_split(sequences: list[Sequence], split: str | None) -> list[Sequence]:
     """The sequences of one part of tracker/training/split.py's fixed split (all when `split` is None)."""
     if split is None:
         return sequences
-    from tracker.training.split import is_test, is_validation
+    from tracker.training.split import AERIAL_TEST_VIDEOS, is_test, is_validation
 
     keep = {
         "train": lambda n: not is_test(n) and not is_validation(n),
         "validation": is_validation,
         "dev": lambda n: not is_test(n),
         "test": is_test,
+        "aerial": lambda n: n in AERIAL_TEST_VIDEOS,
     }[split]
     chosen = [s for s in sequences if keep(s.name)]
     if not chosen:
@@ -51,7 +52,9 @@ def bobby2_overrides(items: list[str]) -> dict[str, Any]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tracker.datasets import default_help
-    from tracker.registry import TRACKER_NAMES, name_list
+    from tracker.registry import TRACKER_NAMES
+    from tracker.robust import cli as robust_cli
+    from tracker.robust.specs import spec_list
 
     parser.add_argument("--dataset", type=Path, metavar="DIR", action="append",
                         help=f"GOT-10k, OTB, UAV123 or LaSOT folder, repeatable to pool several ({default_help()})")
@@ -59,10 +62,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--split",
         choices=SPLITS,
         help="keep only the clips of one part of the project's fixed split of videos: train, validation, "
-        "dev (train + validation: what may choose a setting) or test (either held-out test set)",
+        "dev (train + validation: what may choose a setting), test (either held-out test set) or aerial "
+        "(the aerial test set of ../shared/data/sot_more alone)",
     )
     parser.add_argument(
-        "--trackers", type=name_list, default="kcf,csrt,nano", help=f"comma-separated names ({', '.join(TRACKER_NAMES)})"
+        "--trackers",
+        type=spec_list,
+        default="kcf,csrt,nano",
+        help=f"comma-separated tracker specs: a name ({', '.join(TRACKER_NAMES)}), for the bobby2 names "
+        "optionally with :key=value overrides of --set's keys, e.g. bobby2,bobby2:anchor_slots=1:xi=0 "
+        "(two configurations of one tracker in one run; the spec is its label)",
     )
     parser.add_argument("--report", type=Path, required=True, help="write the JSON report here")
     parser.add_argument("--plot", type=Path, help="write the success plot PNG here")
@@ -91,19 +100,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="model stem the bobby2 names run instead of the shipped one (e.g. an exported checkpoint)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    robust_cli.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from tracker.plots import PlotError, success_plot
-    from tracker.registry import build_tracker, parse_names
+    from tracker.registry import parse_names
+    from tracker.robust import cli as robust_cli
+    from tracker.robust.specs import BuildConfig, SpecError, parse_specs
 
-    names = parse_names(args.trackers)
-    if not names:
-        print("eval: --trackers is empty", file=sys.stderr)
+    robust = robust_cli.wants_robust(args)
+    unused = None if robust else robust_cli.check_unused(args)
+    if unused:
+        print(f"eval: {unused}", file=sys.stderr)
         return 2
     wanted = parse_names(args.sequences, lower=False) if args.sequences else None
     try:
         overrides = bobby2_overrides(getattr(args, "set", []))
+        specs = parse_specs(args.trackers, overrides)
         roots = args.dataset or [default_dataset()]
         sequences = [s for root in roots for s in open_dataset(root, wanted if len(roots) == 1 else None)]
         if len(roots) > 1 and wanted is not None:
@@ -112,19 +126,26 @@ def run(args: argparse.Namespace) -> int:
             if missing:
                 raise DatasetError(f"--sequences: {', '.join(missing)} in none of the --dataset folders")
         sequences = in_split(sequences, getattr(args, "split", None))
+    except SpecError as exc:
+        print(f"eval: --trackers: {exc}", file=sys.stderr)
+        return 2
     except (DatasetError, TrackerError) as exc:
         print(f"eval: {exc}", file=sys.stderr)
         return 2
+    config_extra = {
+        "split": getattr(args, "split", None),
+        "bobby2_params": overrides,
+        "nano_dir": str(args.nano_dir) if args.nano_dir else None,
+        "bobby2_model": str(args.bobby2_model) if getattr(args, "bobby2_model", None) else None,
+    }
+    if robust:
+        return robust_cli.run(args, specs, sequences, roots, config_extra)
+    by_label = {s.label: s for s in specs}
+    config = BuildConfig(threads=args.threads, nano_dir=args.nano_dir, bobby2_model=getattr(args, "bobby2_model", None))
     results, skipped = evaluate_many(
-        names,
+        list(by_label),
         sequences,
-        build=lambda n: build_tracker(
-            n,
-            threads=args.threads,
-            nano_dir=args.nano_dir,
-            bobby2_model=getattr(args, "bobby2_model", None),
-            bobby2_params=overrides,
-        ),
+        build=lambda label: by_label[label].build(config),
         max_frames=args.max_frames,
         results_dir=args.results,
         progress=not args.no_progress,

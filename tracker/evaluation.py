@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from tracker import metrics
-from tracker.base import Tracker, TrackerError, TrackerUnavailable
+from tracker.base import Box, Tracker, TrackerError, TrackerUnavailable
 from tracker.datasets import Sequence
 
 log = logging.getLogger(__name__)
@@ -62,18 +62,30 @@ class SequenceRun:
 
 
 def run_sequence(
-    tracker: Tracker, seq: Sequence, *, on_frame: Callable[[], None] | None = None
+    tracker: Tracker,
+    seq: Sequence,
+    *,
+    on_frame: Callable[[], None] | None = None,
+    start: int | None = None,
+    init_box: Box | None = None,
 ) -> SequenceRun:
-    """Run `tracker` over `seq` once; raises EvaluationError naming the frame if the tracker fails."""
+    """Run `tracker` over `seq` once; raises EvaluationError naming the frame if the tracker fails.
+
+    By default it is initialised on the first present frame with the ground-truth box; `start` and
+    `init_box` choose another frame and box (the robust protocol's TRE and SRE runs, tracker/robust/).
+    """
     n = len(seq)
     boxes = np.full((n, 4), np.nan)
     present = np.zeros(n, dtype=bool)
     scores = np.full(n, np.nan)
     times = np.full(n, np.nan)
-    start = seq.first_present()
+    if start is None:
+        start = seq.first_present()
     frame = seq.read_frame(start)
     image_size = (int(frame.shape[1]), int(frame.shape[0]))
-    init_box = tuple(float(v) for v in seq.boxes[start])
+    if init_box is None:
+        gx, gy, gw, gh = (float(v) for v in seq.boxes[start])
+        init_box = (gx, gy, gw, gh)
     try:
         t0 = time.perf_counter()
         tracker.init(frame, (init_box[0], init_box[1], init_box[2], init_box[3]))

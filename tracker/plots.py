@@ -1,4 +1,5 @@
-"""The success plot (share of frames above each IoU threshold), one line per tracker.
+"""The success plot (share of frames above each IoU threshold), one line per tracker; the robust
+protocol's runs plot (AO of every run per video, success curves with bands).
 
 matplotlib is imported inside the function with the Agg backend, so importing this module (and the CLI)
 stays cheap and works on a headless Pi.
@@ -50,6 +51,84 @@ def success_plot(
         ax.grid(True, alpha=0.3)
         if ranked:
             ax.legend(loc="upper right")
+        out_path = Path(out_path)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            fig.savefig(out_path, format="png")
+        except OSError as exc:
+            raise PlotError(f"{out_path}: cannot write plot ({exc})") from exc
+    finally:
+        plt.close(fig)
+    return out_path
+
+
+def runs_plot(
+    videos: Sequence[str],
+    dots: Mapping[str, Mapping[str, Sequence[float]]],
+    bands: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    out_path: Path,
+    *,
+    title: str = "Robust protocol",
+    band_label: str = "min-max over variants",
+) -> Path:
+    """Write the robust protocol's PNG: left, per video, every run's AO as a dot per tracker (jittered
+    sideways per tracker, the mean as a bar), so spread and outliers show at a glance; right, each
+    tracker's pooled success curve with a band (`bands[label]` = (curve, low, high))."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        raise PlotError("the runs plot needs matplotlib (pip install 'tu3-follow[plots]')") from exc
+    labels = list(dots)
+    colours = [plt.get_cmap("tab10")(i) for i in range(10)]
+    width = max(8.0, 0.75 * len(videos) * max(1, len(labels)) ** 0.5 + 2.0)
+    fig, (ax, ax2) = plt.subplots(
+        1, 2, figsize=(width + 5.0, 5.6), dpi=100, gridspec_kw={"width_ratios": [width, 5.0]}
+    )
+    try:
+        rng = np.random.default_rng(0)
+        slot = 0.8 / max(1, len(labels))
+        for k, label in enumerate(labels):
+            colour = colours[k % len(colours)]
+            for v, video in enumerate(videos):
+                aos = np.asarray(dots[label].get(video, ()), dtype=np.float64)
+                aos = aos[np.isfinite(aos)]
+                if not aos.size:
+                    continue
+                centre = v - 0.4 + slot * (k + 0.5)
+                xs = centre + rng.uniform(-0.3, 0.3, size=aos.size) * slot
+                ax.scatter(xs, aos, s=14, color=colour, alpha=0.75, edgecolors="none",
+                           label=label if v == 0 else None)
+                ax.hlines(float(aos.mean()), centre - slot * 0.45, centre + slot * 0.45, color=colour, linewidth=2)
+        for v in range(1, len(videos)):
+            ax.axvline(v - 0.5, color="0.85", linewidth=0.8)
+        ax.set_xticks(range(len(videos)))
+        ax.set_xticklabels(list(videos), rotation=35, ha="right", fontsize=8)
+        ax.set_xlim(-0.5, len(videos) - 0.5)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel("AO of one run (dots), mean over the video's runs (bar)")
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, axis="y", alpha=0.3)
+        if labels:
+            ax.legend(loc="upper left", fontsize=8, ncol=min(4, len(labels)), markerscale=1.5)
+        for k, (label, (curve, low, high)) in enumerate(bands.items()):
+            colour = colours[k % len(colours)]
+            curve, low, high = (np.asarray(a, dtype=np.float64) for a in (curve, low, high))
+            if curve.shape != THRESHOLDS.shape:
+                raise PlotError(f"curve of {label} has {curve.size} points, expected {THRESHOLDS.size}")
+            ax2.fill_between(THRESHOLDS, low, high, color=colour, alpha=0.18, linewidth=0)
+            ax2.plot(THRESHOLDS, curve, color=colour, linewidth=2, label=f"{label} [AUC {np.mean(curve):.3f}]")
+        ax2.set_xlim(0, 1)
+        ax2.set_ylim(0, 1.02)
+        ax2.set_xlabel("overlap threshold (IoU)")
+        ax2.set_ylabel("success rate, all runs pooled")
+        ax2.set_title(f"success (band: {band_label})", fontsize=10)
+        ax2.grid(True, alpha=0.3)
+        if bands:
+            ax2.legend(loc="lower left", fontsize=8)
+        fig.tight_layout()
         out_path = Path(out_path)
         out_path.parent.mkdir(parents=True, exist_ok=True)
         try:
