@@ -25,7 +25,7 @@ SOT_DATA  := $(if $(wildcard $(SHARED)/data/sot/.),--data $(SHARED)/data/sot)
 SOT_EXTRA := $(if $(wildcard $(SHARED)/data/sot_extra/.),--extra $(SHARED)/data/sot_extra) \
              $(if $(wildcard $(SHARED)/data/sot_more/.),--extra $(SHARED)/data/sot_more)
 
-.PHONY: demo test test-latest lock lint typecheck unit bench soak train model valset testset aerialset install install-runtime clean peers-opencv sysdeps
+.PHONY: demo test test-latest lock lint typecheck unit bench robust soak train model valset testset aerialset install install-runtime clean peers-opencv sysdeps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -141,6 +141,18 @@ test-latest: sysdeps
 
 bench: $(STAMP)
 	$(BIN)/tu3-follow bench $(SOT) --trackers bobby2,bobby2-int8,nano,csrt --json $(OUT)/bench.json
+
+# The robust protocol (README, "Tracker: evaluation"): 15 runs per video (OTB SRE shifts/scales + TRE
+# starts), intervals against NanoTrack, on the aerial test split and on validation. Finished runs are
+# cached in ~/.cache/tu3-follow/robust: a re-run after a runtime change recomputes only that tracker.
+ROBUST_TRACKERS ?= bobby2,bobby2-int8,nano,vittrack
+ROBUST_WORKERS  ?= 2
+ROBUST := --robust --baseline nano --trackers $(ROBUST_TRACKERS) --workers $(ROBUST_WORKERS)
+robust: $(STAMP)
+	nice -n 10 $(BIN)/tu3-follow eval --dataset $(SHARED)/data/sot_more --split aerial $(ROBUST) \
+		--report $(OUT)/robust-aerial.json
+	nice -n 10 $(BIN)/tu3-follow eval --dataset $(SHARED)/data/sot --dataset $(SHARED)/data/sot_extra \
+		--dataset $(SHARED)/data/sot_more --split validation $(ROBUST) --report $(OUT)/robust-validation.json
 
 # The real `run` service on footage (car16_2, else the procedural scene) against the mock vehicle for
 # SOAK_S seconds: RSS idle/peak/end, capture->record latency p50/p99, setpoints/s, where the RSS goes.
