@@ -219,7 +219,7 @@ def test_gcs_ui_throttles_unlocks_caps_connections_and_times_out_idle_ones(ui: G
     before = threading.active_count()
     idle = [socket.create_connection(address(ui)) for _ in range(30)]
     try:
-        assert threading.active_count() - before <= ui.config.max_connections + 2
+        assert threading.active_count() - before <= ui.config.max_connections + ui.config.reserved_for_stop + 2
         # the idle ones time out (socket_timeout 2 s); then the view answers again
         for s in idle:
             s.settimeout(20)

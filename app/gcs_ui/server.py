@@ -23,6 +23,15 @@ the shared limits of app/command_rules.py (size, depth, number length: no traceb
 a 1,000-digit number), unlocks throttled per client (gate.UNLOCK_RATE), follows sent to the vehicle
 at most `FOLLOW_RATE` a second (a stop is never held back), and every request answered with JSON
 or a status line: a failure inside a handler is a 500 with a one-line log, never a traceback.
+
+The Stop always gets through (issue 24: any local process that held the 32 slots, idle or slow, got the
+operator's Stop a 503 for up to the 10 s socket timeout). `Slots` admits a connection to one of
+`max_connections` general slots (at most `max_per_client` per client address), else to one of
+`reserved_for_stop` reserve slots, where only `POST /api/cmd {"cmd": "stop"}` is served (anything else
+gets 503 and is closed). Waiting for a request has a deadline, whatever the client trickles:
+`request_timeout` (3 s) on a general slot, `reserve_timeout` (1 s) on a reserve one; a reaper thread
+shuts down a connection past its deadline, so slow clients that take every slot free the reserve
+within a second and the page's Stop (which retries a 503 for 5 s) is served.
 """
 
 from __future__ import annotations
@@ -30,8 +39,10 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import socket
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -93,7 +104,11 @@ class UiConfig:
     command_timeout: float = 2.0
     min_box_px: float = MIN_BOX_PX  # never below the vehicle's own minimum (app/command_rules.py)
     max_connections: int = 32  # open HTTP connections at once; a page uses 2-6
-    socket_timeout: float = 10.0  # seconds a connection may sit idle (the preview long-poll waits ~1 s)
+    socket_timeout: float = 10.0  # seconds one socket read or write may block (a backstop)
+    max_per_client: int = 16  # general slots one client address may hold
+    reserved_for_stop: int = 4  # extra connections on which only a stop is served
+    request_timeout: float = 3.0  # seconds a general slot may wait for (or read) one request
+    reserve_timeout: float = 1.0  # the same on a reserve slot
 
     def __post_init__(self) -> None:
         check_vehicle_id(self.vehicle)
@@ -101,31 +116,81 @@ class UiConfig:
             raise GcsUiError(f"port: must be 0..65535, got {self.port}")
         if len(self.token) < MIN_TOKEN_CHARS:
             raise GcsUiError(f"token: must be at least {MIN_TOKEN_CHARS} characters, got {len(self.token)}")
-        for name in ("vehicle_timeout", "viewer_lease", "command_timeout", "socket_timeout", "max_connections"):
+        for name in ("vehicle_timeout", "viewer_lease", "command_timeout", "socket_timeout", "max_connections",
+                     "max_per_client", "reserved_for_stop", "request_timeout", "reserve_timeout"):
             if getattr(self, name) <= 0:
                 raise GcsUiError(f"{name}: must be > 0, got {getattr(self, name)}")
         if self.min_box_px < MIN_BOX_PX:
             raise GcsUiError(f"min_box_px: must be >= {MIN_BOX_PX:g} (the vehicle's minimum), got {self.min_box_px}")
 
 
+GENERAL, RESERVE = "general", "reserve"
+
+
+class Slots:
+    """Who may hold a connection: `general` slots (at most `per_client` per address), then `reserve`
+    slots that serve only a stop. Thread-safe; pure bookkeeping, no sockets (tested on its own)."""
+
+    def __init__(self, general: int, per_client: int, reserve: int) -> None:
+        self._limits = {GENERAL: general, RESERVE: reserve}
+        self._per_client = per_client
+        self._used = {GENERAL: 0, RESERVE: 0}
+        self._clients: dict[str, int] = {}  # general slots per client address
+        self._lock = threading.Lock()
+
+    def admit(self, client: str) -> str | None:
+        """GENERAL, RESERVE or None (refuse: every slot is taken)."""
+        with self._lock:
+            if self._used[GENERAL] < self._limits[GENERAL] and self._clients.get(client, 0) < self._per_client:
+                self._used[GENERAL] += 1
+                self._clients[client] = self._clients.get(client, 0) + 1
+                return GENERAL
+            if self._used[RESERVE] < self._limits[RESERVE]:
+                self._used[RESERVE] += 1
+                return RESERVE
+            return None
+
+    def release(self, kind: str, client: str) -> None:
+        with self._lock:
+            self._used[kind] -= 1
+            if kind == GENERAL:
+                left = self._clients.get(client, 1) - 1
+                if left > 0:
+                    self._clients[client] = left
+                else:
+                    self._clients.pop(client, None)
+
+    def in_use(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._used)
+
+
 class _Server(ThreadingHTTPServer):
-    """ThreadingHTTPServer with a cap on connections served at once and one-line error logs."""
+    """ThreadingHTTPServer with general and stop-only connection slots, a deadline on every wait for a
+    request (enforced by `reap()`) and one-line error logs."""
 
     daemon_threads = True
 
-    def __init__(self, address: tuple[str, int], handler: type[BaseHTTPRequestHandler], max_connections: int,
+    def __init__(self, address: tuple[str, int], handler: type[BaseHTTPRequestHandler], config: UiConfig,
                  limited: LogLimiter) -> None:
-        self._slots = threading.BoundedSemaphore(max_connections)
-        self._max = max_connections
+        self.slots = Slots(config.max_connections, config.max_per_client, config.reserved_for_stop)
+        self._max = config.max_connections
+        self._timeouts = {GENERAL: config.request_timeout, RESERVE: config.reserve_timeout}
         self._limited = limited
+        self._conns: dict[Any, tuple[str, str]] = {}  # socket -> (slot kind, client address)
+        self._deadlines: dict[Any, float] = {}  # socket -> when its awaited request must be in
+        self._lock = threading.Lock()
         self.refused = 0
+        self.reaped = 0
         super().__init__(address, handler)
 
     def process_request(self, request: Any, client_address: Any) -> None:
-        if not self._slots.acquire(blocking=False):
+        client = str(client_address[0])
+        kind = self.slots.admit(client)
+        if kind is None:
             self.refused += 1
             self._limited.log(logging.WARNING, "busy", "refused a connection from %s: %d connections open",
-                              client_address[0], self._max)
+                              client, self._max)
             try:
                 request.settimeout(0.5)
                 request.sendall(b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\nConnection: close\r\n\r\n")
@@ -133,17 +198,55 @@ class _Server(ThreadingHTTPServer):
                 pass
             self.shutdown_request(request)
             return
+        with self._lock:
+            self._conns[request] = (kind, client)
         try:
             super().process_request(request, client_address)
         except Exception:
-            self._slots.release()
+            self._forget(request)
             raise
 
     def process_request_thread(self, request: Any, client_address: Any) -> None:
         try:
             super().process_request_thread(request, client_address)
         finally:
-            self._slots.release()
+            self._forget(request)
+
+    def _forget(self, request: Any) -> None:
+        with self._lock:
+            kind, client = self._conns.pop(request, (None, ""))
+            self._deadlines.pop(request, None)
+        if kind is not None:
+            self.slots.release(kind, client)
+
+    def slot_of(self, request: Any) -> str:
+        with self._lock:
+            return self._conns.get(request, (GENERAL, ""))[0]
+
+    def awaiting(self, request: Any) -> None:
+        """The connection now waits for (or reads) a request: it has until its slot's timeout."""
+        kind = self.slot_of(request)
+        with self._lock:
+            self._deadlines[request] = time.monotonic() + self._timeouts[kind]
+
+    def arrived(self, request: Any) -> None:
+        """The request is in (line, headers, body): no deadline while it is answered (a long-poll)."""
+        with self._lock:
+            self._deadlines.pop(request, None)
+
+    def reap(self) -> int:
+        """Shut down every connection past its deadline (its handler then sees end of file and ends,
+        freeing the slot); returns how many."""
+        now = time.monotonic()
+        with self._lock:
+            late = [r for r, t in self._deadlines.items() if t <= now]
+            for r in late:
+                del self._deadlines[r]
+        for r in late:
+            with contextlib.suppress(OSError):
+                r.shutdown(socket.SHUT_RDWR)
+        self.reaped += len(late)
+        return len(late)
 
     def handle_error(self, request: Any, client_address: Any) -> None:
         exc = sys.exc_info()[1]
@@ -192,8 +295,7 @@ class GcsUi:
             raise GcsUiError("GcsUi already started")
         handler = type("Handler", (_Handler,), {"ui": self, "timeout": self.config.socket_timeout})
         try:
-            httpd = _Server((self.config.host, self.config.port), handler, self.config.max_connections,
-                            self.limited_log)
+            httpd = _Server((self.config.host, self.config.port), handler, self.config, self.limited_log)
         except OSError as exc:
             raise GcsUiError(f"cannot listen on {self.config.host}:{self.config.port}: {exc}") from exc
         try:
@@ -206,6 +308,7 @@ class GcsUi:
         self._threads = [
             threading.Thread(target=httpd.serve_forever, kwargs={"poll_interval": 0.2}, name="gcs-ui-http"),
             threading.Thread(target=self._housekeeping, name="gcs-ui-leases"),
+            threading.Thread(target=self._reaper, args=(httpd,), name="gcs-ui-reaper"),
         ]
         for t in self._threads:
             t.start()
@@ -226,6 +329,11 @@ class GcsUi:
         self._httpd.server_close()
         self._httpd = None
         self._threads = []
+
+    def _reaper(self, httpd: _Server) -> None:
+        """Ten times a second: close connections that did not deliver a request in time."""
+        while not self._stopping.wait(0.1):
+            httpd.reap()
 
     def _housekeeping(self) -> None:
         """Drop expired viewer leases (with the last one, the preview subscription); while a page
@@ -301,6 +409,30 @@ class _Handler(BaseHTTPRequestHandler):
     def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (stdlib signature)
         log.debug("%s %s", self.address_string(), format % args)
 
+    def setup(self) -> None:
+        super().setup()
+        server = self.server
+        self.reserve = isinstance(server, _Server) and server.slot_of(self.request) == RESERVE
+
+    def handle_one_request(self) -> None:
+        """Each wait for a request has its slot's deadline (`_Server.reap` enforces it)."""
+        if isinstance(self.server, _Server):
+            self.server.awaiting(self.request)
+        super().handle_one_request()
+        if self.reserve:
+            self.close_connection = True  # a reserve slot serves one stop, then frees itself
+
+    def parse_request(self) -> bool:
+        ok = super().parse_request()
+        if ok and self.command != "POST" and isinstance(self.server, _Server):
+            self.server.arrived(self.request)  # a POST is in once its body is (see _post)
+        return ok
+
+    def _busy(self) -> None:
+        self.close_connection = True
+        self._json(HTTPStatus.SERVICE_UNAVAILABLE,
+                   {"ok": False, "reason": "busy: every connection is in use; only a stop is served now"})
+
     def _send(self, status: int, body: bytes, content_type: str, extra: dict[str, str] | None = None) -> None:
         self.send_response(status)
         self.send_header("Content-Type", content_type)
@@ -344,6 +476,9 @@ class _Handler(BaseHTTPRequestHandler):
                 self._json(HTTPStatus.INTERNAL_SERVER_ERROR, {"ok": False, "reason": "internal error (see the log)"})
 
     def _get(self) -> None:
+        if self.reserve:
+            self._busy()
+            return
         if not self._host_ok():
             self._json(HTTPStatus.FORBIDDEN, {"reason": "this view only answers to a loopback Host"})
             return
@@ -396,12 +531,18 @@ class _Handler(BaseHTTPRequestHandler):
             self.close_connection = True
             self._json(HTTPStatus.BAD_REQUEST, {"reason": f"body must be 1..{MAX_BODY} bytes of JSON"})
             return
+        raw = self.rfile.read(length)
+        if isinstance(self.server, _Server):
+            self.server.arrived(self.request)
         try:
-            body = load_json(self.rfile.read(length), "body", MAX_BODY)
+            body = load_json(raw, "body", MAX_BODY)
         except CommandError as exc:
             self._json(HTTPStatus.BAD_REQUEST, {"reason": short(str(exc))})
             return
         path = urlsplit(self.path).path
+        if self.reserve and not (path == "/api/cmd" and isinstance(body, dict) and body.get("cmd") == "stop"):
+            self._busy()
+            return
         if path == "/api/unlock":
             try:
                 self._json(HTTPStatus.OK, self.ui.unlock(body, self.client_address[0]))

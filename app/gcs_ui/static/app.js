@@ -240,7 +240,19 @@
       return;
     }
     try {
-      const [, res] = await post("/api/cmd", { ...body, session });
+      // A stop is retried while the view is busy (503) or unreachable, for 5 s: the server keeps slots
+      // that serve only a stop, and frees one within a second from clients that hold them.
+      let status, res;
+      for (let tries = body.cmd === "stop" ? 20 : 1; ; tries--) {
+        try {
+          [status, res] = await post("/api/cmd", { ...body, session });
+          if (status !== 503 || tries <= 1) break;
+        } catch (e) {
+          if (tries <= 1) throw e;
+        }
+        message("notsent", `${body.cmd}: the view is busy, trying again`);
+        await sleep(250);
+      }
       const what = res.cmd || body.cmd;
       if (!res.sent) message("notsent", `${what} not sent: ${res.reason}`);
       else if (res.accepted) message("accepted", `${what} accepted by the vehicle${res.reason ? ": " + res.reason : ""}`);
