@@ -107,7 +107,8 @@ def runs_plot(
         ax.set_xticks(range(len(videos)))
         ax.set_xticklabels(list(videos), rotation=35, ha="right", fontsize=8)
         ax.set_xlim(-0.5, len(videos) - 0.5)
-        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylim(-0.02, 1.14)  # room above 1 for the legend, so it hides no dot
+        ax.set_yticks(np.linspace(0.0, 1.0, 6))
         ax.set_ylabel("AO of one run (dots), mean over the video's runs (bar)")
         ax.set_title(title, fontsize=10)
         ax.grid(True, axis="y", alpha=0.3)
