@@ -155,10 +155,13 @@ robust: $(STAMP)
 		--dataset $(SHARED)/data/sot_more --split validation $(ROBUST) --report $(OUT)/robust-validation.json
 
 # The real `run` service on footage (car16_2, else the procedural scene) against the mock vehicle for
-# SOAK_S seconds: RSS idle/peak/end, capture->record latency p50/p99, setpoints/s, where the RSS goes.
+# SOAK_S seconds at SOAK_FPS, four times (recorder off/on x video off/on): RSS idle/peak/end, setpoints/s,
+# the latency per stage (capture -> read -> tracked -> decided -> sent -> each sink -> zenoh received;
+# p50/p99/max ms, wall and CPU) as a table, where the RSS goes.
 SOAK_S ?= 300
+SOAK_FPS ?= 30
 soak: $(STAMP)
-	$(BIN)/tu3-follow soak --seconds $(SOAK_S) --shared $(SHARED) --breakdown --json $(OUT)/soak.json
+	$(BIN)/tu3-follow soak --seconds $(SOAK_S) --fps $(SOAK_FPS) --matrix --shared $(SHARED) --breakdown --json $(OUT)/soak.json
 
 # The shipped bobby2_pi recipe (tracker/models/MODEL_CARD.md): train with snapshots, then `make model`.
 train: $(STAMP)

@@ -32,6 +32,7 @@ from app.command_rules import check_form, check_track, quote, short
 from app.config import AppConfig, check_settable
 from app.controller import Controller
 from app.errors import ConfigError, PipelineError
+from app.latency import CycleMarks, LatencyBudget, sink_name
 from app.records import CycleRecord, SafetyDecision, SafetyState, Setpoint, TargetEstimate
 from app.safety import CycleInputs, SafetySupervisor
 from app.smoother import Smoother
@@ -123,6 +124,9 @@ class FollowPipeline:
         self._buckets: dict[tuple[str, str], TokenBucket] = {}  # (kind, source) -> its rate limit
         self._refusal_notices = NoticeThrottle(rate=1.0, burst=3)
         self._camera_announced = False  # the link's camera component advertised (first frame in)
+        #: Stage marks of every frame cycle (app/latency.py); the service sets one, on the real clock
+        #: its frames are stamped with. None: not measured (the sim's manual clock).
+        self.latency: LatencyBudget | None = None
         self._init_frame: Frame | None = None  # the frame the tracker was last initialised on
         self._follows_replaced = 0
         self._rate_limited = 0
@@ -308,6 +312,10 @@ class FollowPipeline:
     def _step(self) -> CycleRecord | None:
         self._transitions.clear()
         frame = self.source.read()
+        lat = self.latency if frame is not None else None
+        cpu = lat.cpu_clock if lat is not None else None
+        t_read = lat.clock() if lat is not None else 0.0
+        c_read = cpu() if cpu is not None else 0.0
         now = self.clock.now()
         if frame is not None:
             h, w = frame.image.shape[:2]
@@ -332,6 +340,8 @@ class FollowPipeline:
                 notes.append(f"tracker error: {exc}")
             track_ms = (time.perf_counter() - t0) * 1e3
             now = self.clock.now()
+        t_tracked = lat.clock() if lat is not None else 0.0
+        c_tracked = cpu() if cpu is not None else 0.0
         estimate: TargetEstimate | None = None
         if self._tracking and self._frame is not None:
             if frame is not None:
@@ -351,6 +361,8 @@ class FollowPipeline:
         frame_age = now - self._frame.t_capture if self._frame is not None else math.inf
         with self._lock:
             gcs_age = now - self._last_gcs
+        t_decided = lat.clock() if lat is not None else 0.0
+        c_decided = cpu() if cpu is not None else 0.0
         decision = self.supervisor.cycle(CycleInputs(
             now=now, vehicle=vehicle, frame_age=frame_age,
             score=verdict.score if verdict is not None else None,
@@ -358,6 +370,8 @@ class FollowPipeline:
             estimate_valid=estimate is not None and estimate.valid,
             gcs_age=gcs_age, proposal=proposal,
         ))
+        t_sent = lat.clock() if lat is not None and decision.sent is not None else None
+        c_sent = cpu() if cpu is not None else 0.0
         if self._command_decision is not None:  # a stop command acted before this cycle's supervision
             if decision.transition is None and not decision.stop_sent:
                 decision = self._command_decision
@@ -374,11 +388,17 @@ class FollowPipeline:
         self._count(now, frame is not None)
         if frame is None and record.transition is None and not decision.stop_sent and not notes:
             return None
+        ends: list[tuple[str, float]] = []
         for sink in self._sinks:
             try:
                 sink(record)
             except Exception:  # noqa: BLE001 - a broken sink (telemetry, recorder) must not stop the follow loop
                 log.exception("record sink %r failed", sink)
+            if lat is not None:
+                ends.append((sink_name(sink), lat.clock()))
+        if lat is not None and frame is not None:
+            cpus = (c_read, c_tracked, c_decided, c_sent, cpu()) if cpu is not None else None
+            lat.add(CycleMarks(frame.t_capture, t_read, t_tracked, t_decided, t_sent, tuple(ends), cpus))
         return record
 
     def _apply_commands(self, now: float) -> list[str]:

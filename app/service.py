@@ -53,6 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override machine.zenoh.connect, e.g. a zenohd router tcp/host:7447 (repeatable)")
     parser.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
                         help="override machine.zenoh.mode (client: through a router only)")
+    parser.add_argument("--latency-json", default=None, metavar="FILE",
+                        help="at stop, write the follow loop's latency per stage (p50/p99/max ms) here (soak)")
 
 
 def apply_overrides(config: AppConfig, args: argparse.Namespace) -> AppConfig:
@@ -149,7 +151,8 @@ class FollowService:
     """Everything `tu3-follow run` runs. Parts may be injected (tests, the harness); the rest is built."""
 
     def __init__(self, config: AppConfig, clock: Any = None, notifier: Any = None, *, source: Any = None,
-                 tracker: Any = None, link: Any = None, loop: bool = False) -> None:
+                 tracker: Any = None, link: Any = None, loop: bool = False, latency_json: str | None = None) -> None:
+        """`latency_json`: where `stop()` writes the stage latency summary (app/latency.py)."""
         from app.notify import SystemdNotifier
         from drivers.clock import MonotonicClock
 
@@ -158,6 +161,7 @@ class FollowService:
         self.notifier = notifier or SystemdNotifier.from_env()
         self._source, self._tracker, self._link = source, tracker, link
         self._loop = loop
+        self._latency_json = latency_json
         self.pipeline: Any = None
         self.telemetry: Any = None
         self.recorder: Any = None
@@ -178,6 +182,7 @@ class FollowService:
         `run_pipeline=False` leaves the pipeline unthreaded, for a caller that steps it (tests, the harness).
         """
         from app.pipeline import FollowPipeline
+        from drivers.clock import MonotonicClock
         from drivers.errors import LinkError, SigningKeyError
         from drivers.frames import FrameSourceError
         from drivers.mavlink_link import MavLink
@@ -233,6 +238,10 @@ class FollowService:
             parts = self.recorder.instrument(*parts)
             clock = self.recorder.wrap_clock(clock)
         self.pipeline = FollowPipeline(cfg, *parts, clock)
+        if isinstance(self.clock, MonotonicClock):  # stage marks need the clock frames are stamped with
+            from app.latency import LatencyBudget
+
+            self.pipeline.latency = LatencyBudget(time.monotonic)
         if self.recorder is not None:
             self.recorder.attach_link(link)  # link.tlog: every MAVLink byte in and out
             self.recorder.follow_config(self.pipeline)
@@ -380,7 +389,28 @@ class FollowService:
         if "camera" in self._started:
             self._source.close()
         self._started.clear()
+        self._write_latency()
         log.info("follow service stopped")
+
+    def _write_latency(self) -> None:
+        """The stage latency summary: one log line (capture->sent, capture->published) and `latency_json`."""
+        budget = getattr(self.pipeline, "latency", None)
+        if budget is None or len(budget) == 0:
+            return
+        summary = budget.summary()
+        for name in ("capture->sent", "capture->published"):
+            if name in summary:
+                st = summary[name]
+                log.info("latency %s: p50 %.1f / p99 %.1f / max %.1f ms over %d frames", name, st["p50"], st["p99"],
+                         st["max"], st["n"])
+        if self._latency_json:
+            import json
+            from pathlib import Path
+
+            try:
+                Path(self._latency_json).write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+            except OSError as exc:
+                log.warning("latency summary not written to %s: %s", self._latency_json, exc)
 
     def _status(self, text: str) -> None:
         if text != self._last_status:
@@ -400,7 +430,7 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"tu3-follow run: {one_line(exc)}", file=sys.stderr)
         return 2
-    service = FollowService(config, loop=args.loop)
+    service = FollowService(config, loop=args.loop, latency_json=getattr(args, "latency_json", None))
     previous = {s: signal.signal(s, lambda *_: service.request_stop()) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         service.start()

@@ -59,19 +59,56 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", default=None, metavar="FILE", help="write the report here as well")
     parser.add_argument("--service-repo", default=str(REPO), metavar="DIR",
                         help="run the service from this checkout (e.g. an older commit, for a before/after)")
+    parser.add_argument("--no-recorder", action="store_true", help="run the service without the flight recorder")
+    parser.add_argument("--video", action="store_true", help="with the QGroundControl video stream on (to loopback)")
+    parser.add_argument("--matrix", action="store_true",
+                        help="four soaks of --seconds each: recorder off/on x video off/on, one latency table")
 
 
 def run(args: argparse.Namespace) -> int:
-    report = soak(seconds=args.seconds, footage=args.footage, shared=Path(args.shared), fps=args.fps,
-                  tracker=args.tracker, config=args.config, service_repo=Path(args.service_repo))
+    variants = ([(False, False), (True, False), (False, True), (True, True)] if args.matrix
+                else [(not args.no_recorder, args.video)])
+    reports = []
+    for recorder, video in variants:
+        reports.append(soak(seconds=args.seconds, footage=args.footage, shared=Path(args.shared), fps=args.fps,
+                            tracker=args.tracker, config=args.config, service_repo=Path(args.service_repo),
+                            recorder=recorder, video=video))
+    report: dict[str, Any] = reports[0] if len(reports) == 1 else {"runs": reports}
     if args.breakdown:
         report["breakdown_mb"] = memory_breakdown()
     text = json.dumps(report, indent=1)
     print(text)
+    print(latency_table(reports))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(text + "\n")
-    return 0 if report.get("engaged") else 1
+    return 0 if all(r.get("engaged") for r in reports) else 1
+
+
+#: The table's rows, in the follow loop's order (app/latency.py; the last is measured by the soak).
+TABLE_STAGES = ("capture->read", "read->tracked", "tracked->decided", "decided->sent", "sink FlightRecorder",
+                "sink VideoStream", "sink Telemetry", "capture->sent", "capture->published",
+                "capture->zenoh received (soak)", "cpu read->tracked", "cpu tracked->decided", "cpu decided->sent",
+                "cpu sinks", "cpu read->sent")
+
+
+def latency_table(reports: list[dict[str, Any]]) -> str:
+    """A Markdown table: one row per stage, one column per run (p50 / p99 / max ms)."""
+    head = ["stage (ms, p50 / p99 / max)"] + [
+        f"recorder {'on' if r.get('recorder') else 'off'}, video {'on' if r.get('video') else 'off'}" for r in reports]
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for stage in TABLE_STAGES:
+        cells = []
+        for r in reports:
+            st = (r.get("stages_ms") or {}).get(stage)
+            cells.append("-" if st is None else f"{st['p50']:.1f} / {st['p99']:.1f} / {st['max']:.1f}")
+        if any(c != "-" for c in cells):
+            lines.append(f"| {stage} | " + " | ".join(cells) + " |")
+    frames = [str((r.get("stages_ms") or {}).get("capture->sent", {}).get("n", 0)) for r in reports]
+    lines.append("| frames that sent a setpoint | " + " | ".join(frames) + " |")
+    rates = [str(r.get("setpoints_per_s_following")) for r in reports]
+    lines.append("| setpoints/s while following | " + " | ".join(rates) + " |")
+    return "\n".join(lines)
 
 
 # ------------------------------------------------------------------------------------- footage
@@ -120,19 +157,47 @@ def ground_truth(footage: Path) -> tuple[list[tuple[float, float, float, float] 
     return boxes, (w, h)
 
 
-def _current_seq(flights: Path) -> int | None:
-    """The newest frame the service read (its recorder's steps.jsonl is written as it goes)."""
-    files = sorted(flights.glob("*/steps.jsonl"))
-    if not files:
-        return None
-    with open(files[-1], "rb") as f:
-        f.seek(max(0, f.seek(0, os.SEEK_END) - 4096))
-        for line in reversed(f.read().decode("utf-8", "replace").splitlines()):
-            with contextlib.suppress(ValueError):
-                seq = json.loads(line).get("seq")
-                if seq is not None:
-                    return int(seq)
-    return None
+class TrackWatch:
+    """The service's zenoh track messages, as a ground station gets them: the newest frame's seq (what
+    the soak engages on) and capture -> received latency (the message's `t - latency` is the capture
+    time on the service's monotonic clock, which this process shares)."""
+
+    def __init__(self, endpoint: str, vehicle_id: str) -> None:
+        self.endpoint, self.vehicle_id = endpoint, vehicle_id
+        self.seq: int | None = None
+        self._lat: list[float] = []
+        self._session: Any = None
+
+    def start(self) -> None:
+        from app.config import ZenohConfig
+        from app.telemetry import keys, open_session, zenoh_config
+
+        zc = ZenohConfig(mode="peer", listen=(), connect=(self.endpoint,))
+        self._session = open_session(zenoh_config(zc), "the soak's track watch")
+        self._sub = self._session.declare_subscriber(keys(self.vehicle_id)["track"], self._on_track)
+
+    def _on_track(self, sample: Any) -> None:
+        now = time.monotonic()
+        with contextlib.suppress(ValueError, TypeError, KeyError):
+            msg = json.loads(sample.payload.to_bytes())
+            self.seq = int(msg["seq"])
+            if msg.get("latency") is not None and msg.get("setpoint") is not None:
+                self._lat.append((now - (float(msg["t"]) - float(msg["latency"]))) * 1e3)
+
+    def latencies_ms(self) -> list[float]:
+        """capture -> received of every track message that carried a setpoint (while following)."""
+        return list(self._lat)
+
+    def stop(self) -> None:
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+
+def _vehicle_id(cfg: Path) -> str:
+    from app.config import load_config
+
+    return load_config(str(cfg)).machine.vehicle_id
 
 
 # ----------------------------------------------------------------------------------------- soak
@@ -154,8 +219,12 @@ def _rss(pid: int) -> tuple[float, float]:
 
 
 def soak(seconds: float, footage: str | None, shared: Path, fps: float, tracker: str,
-         config: str | None = None, service_repo: Path = REPO) -> dict[str, Any]:
-    """Run the service for `seconds` of following; the report described in the module docstring."""
+         config: str | None = None, service_repo: Path = REPO, recorder: bool = True,
+         video: bool = False) -> dict[str, Any]:
+    """Run the service for `seconds` of following; the report described in the module docstring.
+
+    `recorder=False` runs it without a flight record; `video=True` with the H.264 stream on, sent to a
+    loopback port nobody reads (the encoder's cost is what is measured)."""
     from drivers.clock import MonotonicClock
     from sim_harness.mock_vehicle import MockVehicle, MockVehicleConfig
 
@@ -163,33 +232,45 @@ def soak(seconds: float, footage: str | None, shared: Path, fps: float, tracker:
     clip, what = pick_footage(footage, shared, work, fps)
     boxes, (w, h) = ground_truth(clip)
     port = _free_port()
+    zport = _free_port(socket.SOCK_STREAM)
     cfg_text = Path(config).read_text() if config else ""
     cfg = work / "soak.toml"
-    cfg.write_text(_merge_toml(cfg_text, {
+    video_sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # bound, never read: no ICMP refusals
+    video_sink.bind(("127.0.0.1", 0))
+    overrides: dict[str, dict[str, Any]] = {
         "machine": {"camera": str(clip), "camera_fps": fps, "camera_width": w, "camera_height": h,
-                    "link": f"udpin:127.0.0.1:{port}", "record_dir": str(work / "flights"),
-                    "zenoh": {"listen": [f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"]}},
+                    "link": f"udpin:127.0.0.1:{port}", "record_dir": str(work / "flights") if recorder else "",
+                    "zenoh": {"listen": [f"tcp/127.0.0.1:{zport}"]}},
         "tracker": {"name": tracker},
         "recorder": {"max_total_mb": 2000.0, "min_free_mb": 100.0},
-    }))
+    }
+    if video:
+        overrides["video"] = {"enabled": True, "host": "127.0.0.1", "port": int(video_sink.getsockname()[1])}
+    cfg.write_text(_merge_toml(cfg_text, overrides))
+    latency_file = work / "latency.json"
+    watch = TrackWatch(f"tcp/127.0.0.1:{zport}", _vehicle_id(cfg))
     vehicle = MockVehicle(MockVehicleConfig(url=f"udpout:127.0.0.1:{port}"), MonotonicClock())
     vehicle.start()
     vehicle.pilot_arm_takeoff(10.0, "GUIDED")
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env.pop("NOTIFY_SOCKET", None)
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "run", "--config", str(cfg), "--loop"], cwd=service_repo,
-                            env=env, stdout=subprocess.DEVNULL, stderr=open(work / "service.log", "wb"))  # noqa: SIM115
-    report: dict[str, Any] = {"service": _describe(service_repo), "footage": what, "fps": fps, "tracker": tracker, "seconds": seconds,
-                              "cpu": cpu_name(), "python": platform.python_version(), "engaged": False}
+    extra = ["--latency-json", str(latency_file)] if service_repo == REPO else []
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "run", "--config", str(cfg), "--loop", *extra],
+                            cwd=service_repo, env=env, stdout=subprocess.DEVNULL,
+                            stderr=open(work / "service.log", "wb"))  # noqa: SIM115
+    report: dict[str, Any] = {"service": _describe(service_repo), "footage": what, "fps": fps, "tracker": tracker,
+                              "seconds": seconds, "recorder": recorder, "video": video, "cpu": cpu_name(),
+                              "cores": os.cpu_count(), "load_before": os.getloadavg()[0],
+                              "python": platform.python_version(), "engaged": False}
     samples: list[float] = []
     try:
         # Idle RSS once the service is up and has read frames for a while, before the first follow.
         deadline = time.monotonic() + 120.0
         while vehicle.received_count == 0 and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
+        watch.start()
         time.sleep(3.0)
         report["rss_idle_mb"] = round(_rss(proc.pid)[0], 1)
-        flights = work / "flights"
         engages = 0
         t_engaged = -math.inf
         n_before = vehicle.setpoint_count
@@ -199,7 +280,7 @@ def soak(seconds: float, footage: str | None, shared: Path, fps: float, tracker:
             recent = [sp for sp in vehicle.setpoints[-3:] if sp.moving]
             quiet = not recent or vehicle.clock.now() - recent[-1].t > 2.0
             if quiet and time.monotonic() - t_engaged > 3.0 and _engage(
-                    vehicle, proc, boxes, flights, (w, h), deadline=time.monotonic() + 30.0):
+                    vehicle, proc, boxes, watch, (w, h), deadline=time.monotonic() + 30.0):
                 engages += 1
                 t_engaged = time.monotonic()
             samples.append(_rss(proc.pid)[0])
@@ -212,7 +293,10 @@ def soak(seconds: float, footage: str | None, shared: Path, fps: float, tracker:
         report["rss_last_half_growth_mb"] = (round(samples[-1] - samples[len(samples) // 2], 2)
                                              if len(samples) > 4 else None)
         report["setpoints_per_s_following"] = _setpoint_rate(vehicle.setpoints[n_before:])
+        report["load_after"] = os.getloadavg()[0]
     finally:
+        watch.stop()
+        video_sink.close()
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
             try:
@@ -223,6 +307,15 @@ def soak(seconds: float, footage: str | None, shared: Path, fps: float, tracker:
         vehicle.stop()
     report["service_exit"] = proc.returncode
     report.update(_cycles(work / "flights", fps))
+    stages: dict[str, Any] = {}
+    with contextlib.suppress(OSError, ValueError):
+        stages = json.loads(latency_file.read_text())
+    received = watch.latencies_ms()
+    if received:
+        stages["capture->zenoh received (soak)"] = {
+            "n": len(received), "p50": round(float(np.percentile(received, 50)), 2),
+            "p99": round(float(np.percentile(received, 99)), 2), "max": round(max(received), 2)}
+    report["stages_ms"] = stages
     report["work_dir"] = str(work)
     return report
 
@@ -244,13 +337,13 @@ def _describe(repo: Path) -> str:
     return f"{repo} @ {res.stdout.strip() or '?'}"
 
 
-def _engage(vehicle: Any, proc: subprocess.Popen[bytes], boxes: list[Any], flights: Path, size: tuple[int, int],
+def _engage(vehicle: Any, proc: subprocess.Popen[bytes], boxes: list[Any], watch: TrackWatch, size: tuple[int, int],
             deadline: float) -> bool:
     """TRACK_RECTANGLE on the ground-truth box of the frame the service shows now (normalised corners),
     as QGroundControl sends it, until the app ACKs it ACCEPTED (True) or the deadline passes."""
     w, h = size
     while time.monotonic() < deadline and proc.poll() is None:
-        seq = _current_seq(flights)
+        seq = watch.seq
         box = boxes[(seq - 1) % len(boxes)] if seq is not None and boxes else None
         if vehicle.received_count > 0 and box is not None:
             x, y, bw, bh = box
