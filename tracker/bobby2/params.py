@@ -116,6 +116,22 @@ class Bobby2Params:
     relock_history: int = 64
     """Similarity samples kept for the calibration (the newest; the init jitters come first)."""
 
+    # --- colour: a second opinion independent of the network (tracker/bobby2/colour.py) ---
+    colour_gate: bool = True
+    """A re-lock candidate (also one after a short dip) must hold the operator's target's colours
+    rather than its surround's (DAT-style object/surround likelihood from the init box): a patch of
+    path or another person in other clothes is refused whatever its objectness. Off when the init
+    box cannot be told from its surround by colour. Issue 26: `sim --scenario leaves-view` re-locked
+    on a dirt path after the target left (objectness 0.5-0.6) and ended ENGAGED; with the gate it
+    passes with both models. On the 40 dev clips (one run each, AMD EPYC with VNNI): TNR 0.796 ->
+    0.926, TPR 0.924 -> 0.913, AO 0.657 -> 0.655, wrong 0.015 -> 0.014. Measured and not kept: the
+    same check as a veto while tracking (3 or 8 failing frames in a row -> absent) cost 0.12 AO and
+    raised wrong to 0.10 (the init colours go stale as the target turns; the re-detection that
+    followed found other things), and a colour "rescue" of objectness 0.15-0.3 frames gained at most
+    0.007 TPR for 0.006 more wrong."""
+    colour_bar_fraction: float = 0.5
+    """A box passes the colour check at ring + fraction x (target - ring) of the init frame's scores."""
+
     # --- search geometry and map-head post-processing (SiamRPN++ / NanoTrack) ---
     context_amount: float | None = None
     """Context factor c of the square crop; None = the model's value."""
@@ -177,6 +193,7 @@ class Bobby2Params:
             "size_lr",
             "relock_appearance",
             "relock_quantile",
+            "colour_bar_fraction",
         ):
             v = getattr(self, name)
             if v is not None and not (0.0 <= v <= 1.0):

@@ -36,6 +36,7 @@ import onnxruntime as ort
 
 from tracker.base import Box, TrackerError, TrackerUnavailable, TrackResult, check_box, check_frame
 from tracker.bobby2.buffer import ExemplarBuffer
+from tracker.bobby2.colour import ColourModel
 from tracker.bobby2.params import Bobby2Params
 from tracker.bobby2.postprocess import MapDecoder, Proposal, decode_box
 from tracker.crop import box_from_crop, context_side, crop_square
@@ -325,6 +326,7 @@ class Bobby2Tracker:
         self._zplanes = [self._zchw[c] for c in range(3)]
         self._xplanes = [self._xchw[c] for c in range(3)]
         self.gate = RelockGate(params)
+        self.colour = ColourModel(bar_fraction=params.colour_bar_fraction)
         self.last_timings: dict[str, float] = {}
         self._initialised = False
         self._reset_state((0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 0.0))
@@ -400,6 +402,7 @@ class Bobby2Tracker:
         first = self.exemplar_features(frame, (x, y, w, h))  # last, so the crop buffer shows the init crop
         self.buffer.reset(first)
         self.gate.reset()
+        self.colour.fit(frame, (x, y, w, h))
         for zf in jittered:
             self.gate.calibrate(_cosine(zf, first))
         self._initialised = True
@@ -536,20 +539,28 @@ class Bobby2Tracker:
         threshold = p.presence_threshold
         if relocking and p.relock_threshold is not None:
             threshold = max(threshold, p.relock_threshold)
+        # The proposal at the belief's size, in frame pixels: what the colour model and the gate judge
+        # (a widened window's box size is coarse, and the target does not change size while unseen).
+        cx, cy = (center[0] + (prop.cx - X / 2.0) / scale, center[1] + (prop.cy - X / 2.0) / scale)
+        w, h = self._size
+        cand = (cx - w / 2.0, cy - h / 2.0, w, h)
+        coarse = widened or side > _COARSE * normal_side
         detected = obj >= threshold
         present = detected
         shown: Box | None = None  # a candidate being confirmed is shown (still absent) instead of the belief
-        if detected and relocking:
-            # The candidate is judged at the belief's size: a widened window's box size is coarse,
-            # and the target does not change size while unseen any more than the belief does.
-            cx, cy = (center[0] + (prop.cx - X / 2.0) / scale, center[1] + (prop.cy - X / 2.0) / scale)
-            w, h = self._size
-            cand = (cx - w / 2.0, cy - h / 2.0, w, h)
+        # A close look (not a coarse sighting, whose position is rough) must hold the target's colours.
+        if detected and relocking and p.colour_gate and not coarse and not self.colour.check(frame, cand).passed:
+            self.gate.miss()
+            self._look_side = 0.0
+            present = False
+            log.debug("%s: frame %d candidate at %s (objectness %.3f) not re-locked: colours of the "
+                      "surround, not the target", self.name, self._frame, tuple(round(v) for v in cand), obj)
+        elif detected and relocking:
             verdict = self.gate.check(
                 (cx, cy),
                 self._lost,
                 lambda: self._similarity(self.exemplar_features(frame, cand)),
-                coarse=widened or side > _COARSE * normal_side,
+                coarse=coarse,
                 dip=self._lost <= p.redetect_patience and not confirming,
             )
             present = verdict.accept
