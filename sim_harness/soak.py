@@ -11,8 +11,13 @@ component), follows for `--seconds`, then stops it with SIGTERM, and reports as 
 - capture -> record latency (`CycleRecord.latency`, from the recorded cycles.jsonl), p50 / p99, ms;
 - setpoints per second the mock received while the app was following (its own clock; an operator
   re-selects the car from the ground truth whenever the app stopped commanding for 2 s);
-- the pipeline cycle jitter: |interval - 1/fps| between consecutive frames, p50 / p99 / max, ms
-  (what `safety.setpoint_rate_tolerance` has to cover).
+- the pipeline cycle jitter: |interval - 1/fps| between consecutive frames, p50 / p99 / max, ms;
+- the latency budget (issue 24): p50 / p99 / max ms per stage of the follow loop, capture -> read ->
+  tracked -> decided -> sent -> each record sink, wall and the pipeline thread's CPU time (the service's
+  `--latency-json`, app/latency.py), plus capture -> zenoh received measured here from the track
+  messages a ground station gets; printed as a Markdown table (`--matrix`: recorder off/on x video
+  off/on, one column each). The engage picks the ground-truth box of the frame the track messages
+  say the service shows, so it works without the recorder too.
 
 Footage: ../shared/data/sot/car16_2 when present (looped), else frames of the project's procedural
 scene rendered once into a GOT-10k-layout folder. `--breakdown` also measures where the RSS goes, one
