@@ -83,7 +83,7 @@ def runs_plot(
         raise PlotError("the runs plot needs matplotlib (pip install 'tu3-follow[plots]')") from exc
     labels = list(dots)
     colours = [plt.get_cmap("tab10")(i) for i in range(10)]
-    width = max(8.0, 0.75 * len(videos) * max(1, len(labels)) ** 0.5 + 2.0)
+    width = max(7.0, 0.5 * len(videos) * max(1, len(labels)) ** 0.5 + 2.0)
     fig, (ax, ax2) = plt.subplots(
         1, 2, figsize=(width + 5.0, 5.6), dpi=100, gridspec_kw={"width_ratios": [width, 5.0]}
     )
