@@ -34,8 +34,10 @@ def project(tmp_path: Path) -> Path:
 
 
 def _make(project: Path, *targets: str) -> str:
+    # Not the calling make's variables: `make test-latest` runs the tests with VENV=... in MAKEFLAGS.
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES")}
     res = subprocess.run(["make", "--no-print-directory", "SHARED=/nonexistent", *targets], cwd=project,
-                         capture_output=True, text=True, timeout=120, check=False)
+                         capture_output=True, text=True, timeout=120, check=False, env=env)
     assert res.returncode == 0, res.stdout + res.stderr
     return res.stdout
 
