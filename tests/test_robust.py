@@ -226,3 +226,30 @@ def test_robust_protocol_on_a_shared_clip_with_the_real_peers(tmp_path: Path) ->
     tre = next(r for r in nano.runs if r.variant == "tre-2/3")
     assert tre.start == 26 and tre.summary.frames == 13  # 40 * 2 // 3, every frame present
     assert report.comparison("vittrack").videos == 1
+
+
+def test_the_as_is_run_is_plain_evals_run_and_a_changed_clip_is_recomputed(tmp_path: Path) -> None:
+    import functools
+
+    from tracker.evaluation import evaluate
+    from tracker.registry import build_tracker
+
+    clips = make_clips(tmp_path / "data", {"a": 12, "b": 9})
+    report = run_protocol(["kcf"], clips, variants="as-is,shift-r", cache_dir=tmp_path / "c")
+    plain = evaluate(functools.partial(build_tracker, "kcf"), clips, name="kcf", progress=False)
+    for seq in clips:
+        as_is = next(r for r in report.tracker("kcf").runs if r.video == seq.name and r.variant == "as-is")
+        assert abs(as_is.summary.AO - plain["sequences"][seq.name]["AO"]) < 1e-12
+    gt = tmp_path / "data" / "b" / "groundtruth.txt"
+    gt.write_text(gt.read_text().replace("8,10,16,14", "9,10,16,14", 1))  # one box of clip b edited
+    again = run_protocol(["kcf"], load_got10k(tmp_path / "data"), variants="as-is,shift-r", cache_dir=tmp_path / "c")
+    assert again.runs_computed == 2 and again.runs_cached == 2  # b's two runs only
+
+
+def test_split_aerial_keeps_the_aerial_test_videos_only() -> None:
+    from tracker.eval_cli import in_split
+    from tracker.training.split import AERIAL_TEST_VIDEOS
+
+    name = sorted(AERIAL_TEST_VIDEOS)[0]
+    seqs = [fake_sequence(3), Sequence(name, (Path("1.jpg"),), np.zeros((1, 4)), np.zeros(1, bool))]
+    assert [s.name for s in in_split(seqs, "aerial")] == [name]
