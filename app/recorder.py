@@ -53,6 +53,7 @@ import numpy as np
 from app.config import AppConfig, RecorderConfig, to_toml, validate_section
 from app.errors import ConfigError
 from app.records import CycleRecord
+from app.threads import lower_priority
 from drivers.clock import Clock
 from drivers.frames import Frame
 from drivers.vehicle import VehicleState
@@ -524,6 +525,8 @@ class FlightRecorder:
     def _frame_loop(self) -> None:
         import cv2
 
+        lower_priority()  # the follow loop first (app/threads.py)
+
         if self.rc.frame_format == "jpeg":
             ext, params = ".jpg", [int(cv2.IMWRITE_JPEG_QUALITY), self.rc.jpeg_quality]
         else:
@@ -559,6 +562,7 @@ class FlightRecorder:
                 return
 
     def _write_loop(self) -> None:
+        lower_priority()  # the follow loop first (app/threads.py)
         last_sync = time.monotonic()  # I/O pacing only: not pipeline time
         last_check = -math.inf
         while True:

@@ -382,6 +382,9 @@ class FollowService:
             self.recorder.stop()  # after the pipeline: the final zero setpoint is in the record
         if "video" in self._started:
             self.video.stop()
+            st = self.video.stats
+            log.info("video: %d frames sent, %d dropped (encoder busy), %d skipped (over video.fps), encoder "
+                     "CPU %.1f %%", st.sent, st.dropped, st.skipped, 100 * st.cpu_share)
         if "telemetry" in self._started:
             self.telemetry.stop()
         if "link" in self._started:

@@ -39,6 +39,7 @@ import numpy as np
 
 from app.config import VideoConfig
 from app.errors import AppError
+from app.threads import lower_priority
 from drivers.camera_protocol import VideoStreamInfo
 from drivers.frames import Frame
 
@@ -348,6 +349,7 @@ class VideoStream:
             )
 
     def _run(self) -> None:
+        lower_priority()  # the follow loop first (app/threads.py)
         encoder = self._encoder
         assert encoder is not None
         failures_in_a_row = 0

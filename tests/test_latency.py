@@ -57,3 +57,25 @@ def test_a_config_with_the_retired_tolerance_key_loads_with_a_warning(caplog: py
         cfg = from_dict({"safety": {"setpoint_rate_tolerance": 0.25, "setpoint_rate_hz": 30.0}}, "<old flight>")
     assert cfg.safety.setpoint_rate_hz == 30.0
     assert any("setpoint_rate_tolerance is no longer used" in r.getMessage() for r in caplog.records)
+
+
+def test_a_helper_thread_makes_itself_nicer_and_the_caller_keeps_its_priority() -> None:
+    import os
+    import threading
+
+    from app.threads import HELPER_NICE, lower_priority
+
+    if not hasattr(os, "setpriority"):
+        pytest.skip("no per-thread nice on this OS")
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    seen: list[tuple[bool, int]] = []
+
+    def helper() -> None:
+        ok = lower_priority()
+        seen.append((ok, os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+
+    t = threading.Thread(target=helper)
+    t.start()
+    t.join()
+    assert seen == [(True, min(19, mine + HELPER_NICE))]
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
