@@ -140,7 +140,7 @@ test-latest: sysdeps
 	$(MAKE) --no-print-directory VENV=$(LATEST) lint typecheck unit
 
 bench: $(STAMP)
-	$(BIN)/tu3-follow bench $(SOT) --trackers bobby2,bobby2-int8,nano,csrt --json $(OUT)/bench.json
+	$(BIN)/tu3-follow bench $(SOT) --trackers bobby2,bobby2-int8,nano,vittrack,csrt --json $(OUT)/bench.json
 
 # The robust protocol (README, "Tracker: evaluation"): 15 runs per video (OTB SRE shifts/scales + TRE
 # starts), intervals against NanoTrack, on the aerial test split and on validation. Finished runs are
