@@ -249,6 +249,8 @@ def format_comparisons(report: RobustReport) -> str:
         f"minus {report.baseline} (paired bootstrap over {c0.videos} videos, {c0.resamples} resamples, "
         f"seed {c0.seed}, {c0.level:.0%} interval)"
     )
+    if c0.videos < 5:
+        head += f": only {c0.videos} video(s), too few to resample, read these as the point difference alone"
     cols = [k for k, _ in METRICS]
     lines = [head, f"{'tracker':<{width}}" + "".join(f"{('wrong' if k == 'wrong_lock' else k):>26}" for k in cols)]
     for c in report.comparisons:
