@@ -312,5 +312,6 @@ def test_follows_are_rate_limited_per_source_and_stops_never_are() -> None:
         assert all(rig.pipeline.disengage("stop")[0] for _ in range(50))
         rig.clock.advance(1.0)
         rig.sync_vehicle()
+        rig.pipeline.step()  # a fresh frame: an engage on a 1 s old one is refused "not yet" (issue 24)
         assert rig.pipeline.engage(cmd)[0]  # refilled on the pipeline clock
 
