@@ -80,7 +80,13 @@ def resize_model(stem: Path, search_size: int, out: Path, nanotrack: Path | None
             if tuple(src.shape) != tuple(t.shape):
                 raise ResizeError(f"{track_path}: weight {k} has shape {tuple(src.shape)}, expected {tuple(t.shape)}")
             t.copy_(src)
-    extra = {**spec.extra, "resized_from": str(stem), "created_by": "python -m tracker.training.resize"}
+    from tracker.training.export import _graphs, example_inputs
+    from tracker.training.models import count_macs
+
+    _, x, zbuf, zmask = example_inputs(model)
+    _, track, _ = _graphs(model)
+    extra = {**spec.extra, "resized_from": str(stem), "created_by": "python -m tracker.training.resize",
+             "macs_track": count_macs(track, x, zbuf, zmask)}
     _, _, new = export_fp32(model, out, extra)
     return new
 
