@@ -18,8 +18,9 @@ from typing import Any
 
 import pytest
 from test_command_paths import address, post
-from test_gcs_ui import TOKEN, ScriptedVehicle, live_state, running_vehicle
+from test_gcs_ui import PAGE_TIMEOUT_MS, TOKEN, ScriptedVehicle, _drag, live_state, running_vehicle
 from test_gcs_ui import _ui as make_ui
+from test_gcs_ui import browser as browser  # noqa: F401 - the module's Chromium fixture
 
 from app.gcs_ui.server import GENERAL, RESERVE, GcsUi, Slots
 
@@ -37,10 +38,11 @@ def ui(vehicle: ScriptedVehicle) -> Iterator[GcsUi]:
 
 
 class SlowClients:
-    """`n` connections that each send a request line and then one header byte every 0.2 s, forever."""
+    """`n` connections (from `source`: any 127.x address is loopback) that each send a request line and
+    then one header byte every 0.2 s, forever."""
 
-    def __init__(self, ui: GcsUi, n: int) -> None:
-        self.socks = [socket.create_connection(address(ui)) for _ in range(n)]
+    def __init__(self, ui: GcsUi, n: int, source: str = "127.0.0.1") -> None:
+        self.socks = [socket.create_connection(address(ui), source_address=(source, 0)) for _ in range(n)]
         for s in self.socks:
             s.sendall(b"GET /api/state HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: ")
         self._stop = threading.Event()
@@ -132,3 +134,34 @@ def test_slots_admit_per_client_then_the_reserve_then_nobody() -> None:
     slots.release(RESERVE, "a")
     slots.release(GENERAL, "a")
     assert slots.admit("a") == GENERAL and slots.in_use() == {GENERAL: 4, RESERVE: 0}
+
+
+@pytest.mark.slow
+def test_the_page_stop_works_while_another_local_client_holds_all_it_may(vehicle: ScriptedVehicle,
+                                                                        browser: Any) -> None:
+    """The browser view itself: a second local process (127.0.0.2) holds its 4 general slots and both
+    reserve slots with slow connections; the operator's page (127.0.0.1) still gets its own slots, and
+    pressing STOP stops the vehicle. Without the per-client limit that process would hold all 8."""
+    for ui in make_ui(vehicle, max_connections=8, max_per_client=4, reserved_for_stop=2, request_timeout=30.0,
+                      reserve_timeout=30.0, socket_timeout=30.0):
+        page = browser.new_page(viewport={"width": 1100, "height": 620}, bypass_csp=True)
+        page.set_default_timeout(PAGE_TIMEOUT_MS)
+        try:
+            page.goto(ui.url)
+            page.wait_for_function("tu3.frames >= 3 && tu3.state && tu3.state.alive")
+            page.fill("#token", TOKEN)
+            page.click("#unlock")
+            page.wait_for_function("tu3.unlocked")
+            _drag(page, vehicle.target_box())
+            page.wait_for_function("tu3.state.state === 'ENGAGED'")
+            slow = SlowClients(ui, 4 + RESERVE_SLOTS + 2, source="127.0.0.2")  # 2 more than it may hold
+            try:
+                _wait_slots(ui, 4, RESERVE_SLOTS)
+                page.click("#stop")
+                page.wait_for_function("tu3.state.state === 'IDLE'")
+                assert vehicle.commands[-1]["cmd"] == "stop" and not vehicle.engaged
+                assert "stop accepted" in page.inner_text("#message")
+            finally:
+                slow.close()
+        finally:
+            page.close()
