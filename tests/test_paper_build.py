@@ -1,4 +1,5 @@
-"""bobby2-paper = the committed head + SiamFC's AlexNet from ../shared, built into the cache at first use."""
+"""The old bobby2-paper box head (tracker/training/paper_build.py) + SiamFC's AlexNet from ../shared, built into
+the cache at first use; the registry's bobby2-paper is now tracker/paper/ (tests/test_bobby2_paper.py)."""
 
 from __future__ import annotations
 
@@ -113,17 +114,15 @@ def test_the_committed_head_follows_a_shifted_target() -> None:
     assert np.mean(errors) < 0.8 * np.mean(priors), (np.mean(errors), np.mean(priors))
 
 
-def test_bobby2_paper_runs_with_the_settings_validation_chose() -> None:
-    """eval/bench build bobby2-paper with its own presence bar and no refresh (params.VARIANT_DEFAULTS);
-    --set still wins, and bobby2 keeps the shared defaults."""
-    from tracker import registry
-    from tracker.bobby2 import Bobby2Params, Bobby2Tracker
+def test_the_old_head_keeps_the_settings_validation_chose() -> None:
+    """The 8,632-step box head (still what `tu3-follow experiment --tracker bobby2-paper` runs through
+    tracker.bobby2) keeps its own presence bar and no refresh (params.VARIANT_DEFAULTS); the registry's
+    bobby2-paper is now SiamFC + the paper's parts (tracker/paper/, tests/test_bobby2_paper.py)."""
+    from tracker.bobby2 import Bobby2Params, Bobby2Tracker, build_bobby2
 
     shared_path("peers", "siamfc", "siamfc_alexnet_bertinetto2016_int8dq.pth")
-    paper = registry.build_tracker("bobby2-paper")
+    paper = build_bobby2("bobby2-paper")
     assert isinstance(paper, Bobby2Tracker)
     assert (paper.params.presence_threshold, paper.params.xi) == (0.2, 0)
-    told = registry.build_tracker("bobby2-paper", bobby2_params={"presence_threshold": 0.5})
-    assert isinstance(told, Bobby2Tracker) and (told.params.presence_threshold, told.params.xi) == (0.5, 0)
-    pi = registry.build_tracker("bobby2")
+    pi = build_bobby2("bobby2")
     assert isinstance(pi, Bobby2Tracker) and pi.params.presence_threshold == Bobby2Params().presence_threshold

@@ -35,6 +35,10 @@ HEAD_FILES: dict[str, str] = {
 NAME_DEFAULTS: dict[str, dict[str, Any]] = {"bobby2-paper": {}, "bobby2-paper-fd30": {}}
 
 
+#: tracker/training/siamfc_net.py export_paper_search's layout (channels padded to blocks of 16)
+PAPER_GRAPH_LAYOUT = "pad16"
+
+
 def head_path(backbone: str, models_dir: Path | None = None) -> Path:
     return (models_dir or MODELS_DIR) / HEAD_FILES[backbone]
 
@@ -45,7 +49,8 @@ def ensure_paper_graphs(backbone: str, weights_dir: Path | None = None) -> tuple
     from tracker.siamfc import ensure_graphs
 
     exemplar, search = ensure_graphs(backbone, weights_dir)  # the peer's own exemplar graph, reused as is
-    paper = search.with_name(search.name.replace(".search.onnx", ".paper.onnx"))
+    # the converter's layout is part of the name: a graph from an older converter is never reused
+    paper = search.with_name(search.name.replace(".search.onnx", f"-{PAPER_GRAPH_LAYOUT}.paper.onnx"))
     if not paper.is_file():
         from tracker.research_cache import default_siamfc_dir
         from tracker.siamfc import SIAMFC_WEIGHTS

@@ -40,6 +40,11 @@ class PaperParams:
     exemplars for a learned classifier; a mean of SiamFC maps is the parameter-free version of that,
     and with β = 1 it is SiamFC's map)."""
 
+    anchor_slots: int = 1
+    """How many of the β votes the init exemplar has in the fused map (weights a, 1, 1, ... over the
+    filled slots, normalised): 1 = the plain mean; 2 of 4 is what the pi runtime settled on
+    (Bobby2Params.anchor_slots) so refreshed views never outvote the operator's own."""
+
     xi: int = 10
     """Refresh interval ξ: a new exemplar is taken every ξ tracked frames (paper's sparse exemplar
     branch); 0 = never refresh."""
@@ -48,9 +53,11 @@ class PaperParams:
     """The objectness verdict: present when the head's probability is >= this; 0 = verdict off
     (always present, SiamFC's own behaviour)."""
 
-    refresh_threshold: float = 0.5
+    refresh_threshold: float = 0.8
     """A refresh happens only on a frame whose objectness is >= this (the paper's confident
-    frames); 0 = ungated (every ξ-th frame refreshes, whatever the tracker is looking at)."""
+    frames); 0 = ungated (every ξ-th frame refreshes, whatever the tracker is looking at).
+    Chosen on the cut-away validation set with bobby2-paper-fd30 (EXPERIMENTS.md): AO 0.317 at 0.5,
+    0.374 at 0.8, 0.359 at 0.9; presence 0.3 instead of 0.5 scored 0.354 (0.361 with 0.8 here)."""
 
     hold_when_absent: bool = True
     """When the verdict says absent, keep the last belief instead of following the response onto
@@ -80,6 +87,8 @@ class PaperParams:
             raise bad("beta", "must be >= 1 (1 = SiamFC's single exemplar)")
         if self.xi < 0:
             raise bad("xi", "must be >= 0 (0 = never refresh)")
+        if not (1 <= self.anchor_slots <= self.beta):
+            raise bad("anchor_slots", f"must be in 1..beta ({self.beta})")
         for name in ("presence_threshold", "refresh_threshold"):
             v = getattr(self, name)
             if not (0.0 <= v <= 1.0) or math.isnan(v):
@@ -103,6 +112,7 @@ class PaperParams:
 OVERRIDE_NAMES: dict[str, str] = {
     "beta_max": "beta",
     "xi": "xi",
+    "anchor_slots": "anchor_slots",
     "eta": "eta",
     "presence_threshold": "presence_threshold",
     "refresh_obj_threshold": "refresh_threshold",

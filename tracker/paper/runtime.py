@@ -5,7 +5,7 @@ whether its parts make a Siamese AlexNet tracker better than SiamFC, so SiamFC's
 (scales, cosine window, scale penalty, size learning rate, crops) must be the very same code, and
 only the parts are added. This class overrides one step, `response_maps`: it correlates the search
 features with every buffered exemplar in one graph run (tracker/training/siamfc_net.py ``--paper``)
-and hands SiamFC the mean of the β maps. Everything SiamFC does with a map is inherited unchanged.
+and hands SiamFC the (anchor-weighted) mean of the β maps. Everything SiamFC does with a map is inherited unchanged.
 With β = 1, ξ = 0, the verdict off and no dropping it *is* SiamFC (tests/test_bobby2_paper.py).
 
 Added on top, each switchable (tracker/paper/params.py):
@@ -77,8 +77,18 @@ class PaperTracker(SiamFCTracker):
         response, energy = self._search.run(None, {"x": _nchw(self._x), "kernels": self._kernels[: self._filled]})
         response = np.asarray(response)
         self._last_raw = (response, np.asarray(energy))
-        fused: np.ndarray = response[:, 0] if self._filled == 1 else response.mean(axis=1)
-        return fused
+        return self._fuse(response)
+
+    def _fuse(self, response: np.ndarray) -> np.ndarray:
+        """[S, K, 17, 17] -> [S, 17, 17]: slot 0 weighted `anchor_slots`, each refreshed view 1."""
+        n = self._filled
+        if n == 1:
+            fused: np.ndarray = response[:, 0]
+            return fused
+        a = float(min(self.paper.anchor_slots, self.paper.beta))
+        weights = np.full(n, 1.0 / (a + n - 1), np.float32)
+        weights[0] = a / (a + n - 1)
+        return np.tensordot(response, weights, axes=([1], [0])).astype(np.float32)
 
     # --- tracker interface --------------------------------------------------------------------------
     def init(self, frame: np.ndarray, box: Box) -> None:
@@ -170,8 +180,7 @@ class PaperTracker(SiamFCTracker):
 
     def _fused_from_last(self) -> np.ndarray:
         assert self._last_raw is not None
-        response = self._last_raw[0]
-        return response[:, 0] if self._filled == 1 else response.mean(axis=1)
+        return self._fuse(self._last_raw[0])
 
     def _look(self, fused: np.ndarray) -> Look:
         assert self._last_raw is not None

@@ -107,6 +107,61 @@ def load_siamfc(path: Path) -> SiamFCAlexNet:
     return net.eval()
 
 
+#: onnxruntime's x86 conv kernels work in blocks of 16 channels (NCHWc); a group of 14, 38 or 57 runs
+#: the slow remainder path. Measured here on FDSiamFC-30 %'s layers: conv2 44 -> 31 ms with its
+#: groups padded 38 -> 48, conv4 15 -> 4 ms at 57 -> 64 (machine under load; ratios, not times).
+CHANNEL_BLOCK = 16
+
+
+def _layout(width: int) -> tuple[int, torch.Tensor]:
+    """(padded width, new index of each original channel): each of the two halves padded to a block."""
+    half = width // 2
+    padded_half = -(-half // CHANNEL_BLOCK) * CHANNEL_BLOCK
+    j = torch.arange(width)
+    return 2 * padded_half, (j // half) * padded_half + (j % half)
+
+
+def pad_widths(net: SiamFCAlexNet) -> SiamFCAlexNet:
+    """The same function with conv1-4's output halves zero-padded to multiples of CHANNEL_BLOCK.
+
+    Padded channels have zero filters and zero BN scale and shift, so they are exactly 0 after every
+    ReLU, and the next layer's weights on them are 0: the features equal the original net's up to
+    float summation order (conv5's output width, the kernel the exemplar graph gives, is kept).
+    The standard AlexNet widths (halves 48/128/192) are already whole blocks and come back unchanged.
+    """
+    w = net.widths
+    layouts = [_layout(c) for c in w[:4]]
+    new = SiamFCAlexNet((layouts[0][0], layouts[1][0], layouts[2][0], layouts[3][0], w[4])).eval()
+    grouped = {1: False, 2: True, 3: False, 4: True, 5: True}
+    with torch.no_grad():
+        for i in range(1, 6):
+            src, dst = getattr(net, f"conv{i}"), getattr(new, f"conv{i}")
+            out_idx = layouts[i - 1][1] if i < 5 else torch.arange(w[4])
+            if i == 1:
+                in_idx = torch.arange(3)
+            elif grouped[i]:
+                in_idx = torch.arange(w[i - 2] // 2)  # a group sees its half; originals first, zeros after
+            else:
+                in_idx = layouts[i - 2][1]
+            wt = torch.zeros_like(dst[0].weight)
+            wt[out_idx[:, None], in_idx[None, :]] = src[0].weight
+            dst[0].weight.copy_(wt)
+            bias = torch.zeros_like(dst[0].bias)
+            bias[out_idx] = src[0].bias
+            dst[0].bias.copy_(bias)
+            if i < 5:
+                bn_s, bn_d = src[1], dst[1]
+                bn_d.weight.zero_()
+                bn_d.bias.zero_()
+                bn_d.running_mean.zero_()
+                bn_d.running_var.fill_(1.0)
+                bn_d.weight[out_idx] = bn_s.weight
+                bn_d.bias[out_idx] = bn_s.bias
+                bn_d.running_mean[out_idx] = bn_s.running_mean
+                bn_d.running_var[out_idx] = bn_s.running_var
+    return new
+
+
 class BGRToRGB(nn.Module):
     """The project's crops are raw BGR 0..255; SiamFC's nets were trained on RGB."""
 
@@ -150,8 +205,9 @@ class _PaperSearch(nn.Module):
 
 
 def export_paper_search(weights: Path, path: Path) -> None:
-    """Write bobby2-paper's multi-exemplar search graph (opset 17) of the SiamFC net in `weights`."""
-    net = load_siamfc(weights)
+    """Write bobby2-paper's multi-exemplar search graph (opset 17) of the SiamFC net in `weights`,
+    channel-padded (`pad_widths`) so the light net runs on whole kernel blocks."""
+    net = pad_widths(load_siamfc(weights))
     path.parent.mkdir(parents=True, exist_ok=True)
     x = torch.rand(3, 3, 255, 255) * 255
     kernels = torch.rand(4, net.out_channels, 6, 6)
