@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -17,6 +18,17 @@ from tracker.metrics import THRESHOLDS
 
 class PlotError(RuntimeError):
     """The plot could not be drawn or written (matplotlib missing, unwritable path)."""
+
+
+def _save(fig: Any, out_path: Path | str) -> Path:
+    """Write `fig` as a PNG (folders made as needed); PlotError names the path it could not write."""
+    path = Path(out_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fig.savefig(path, format="png")
+    except OSError as exc:
+        raise PlotError(f"{path}: cannot write plot ({exc})") from exc
+    return path
 
 
 def success_plot(
@@ -51,15 +63,9 @@ def success_plot(
         ax.grid(True, alpha=0.3)
         if ranked:
             ax.legend(loc="upper right")
-        out_path = Path(out_path)
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            fig.savefig(out_path, format="png")
-        except OSError as exc:
-            raise PlotError(f"{out_path}: cannot write plot ({exc})") from exc
+        return _save(fig, out_path)
     finally:
         plt.close(fig)
-    return out_path
 
 
 def runs_plot(
@@ -130,12 +136,6 @@ def runs_plot(
         if bands:
             ax2.legend(loc="lower left", fontsize=8)
         fig.tight_layout()
-        out_path = Path(out_path)
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            fig.savefig(out_path, format="png")
-        except OSError as exc:
-            raise PlotError(f"{out_path}: cannot write plot ({exc})") from exc
+        return _save(fig, out_path)
     finally:
         plt.close(fig)
-    return out_path
