@@ -161,7 +161,7 @@ for name, kind in (("bobby2", "fp32"), ("bobby2-int8", "int8")):
     ao, ref = arm.get(name, {}).get("AO"), x86.get(name, {}).get("AO")
     ok = ao is not None and ref is not None and abs(ao - ref) <= 0.01
     bad += not ok
-    diff = "" if not ok and (ao is None or ref is None) else f", diff {ao - ref:+.3f}"
+    diff = "" if ao is None or ref is None else f", diff {ao - ref:+.4f}"
     print(f"{name} ({kind}): {cpu} ({pi}) AO {fmt(ao)} vs {x86_cpu} AO {fmt(ref)}{diff}: "
           f"{'OK' if ok else 'OFF by more than 0.01'}")
 sys.exit(1 if bad else 0)
