@@ -40,14 +40,14 @@ def in_split(sequences: list[Sequence], split: str | None) -> list[Sequence]:
 
 
 def bobby2_overrides(items: list[str]) -> dict[str, Any]:
-    """``--set`` items -> Bobby2Params overrides, checked now (a bad one names itself before anything runs)."""
+    """``--set`` items -> overrides, typed and named now. Their ranges are checked per tracker by
+    `parse_specs` (a bobby2 name by Bobby2Params' rules, a bobby2-paper name by its own when built):
+    one rule for all would refuse e.g. ``beta_max=1`` for bobby2-paper, which has no anchor slots."""
     if not items:
         return {}
-    from tracker.bobby2.params import Bobby2Params, parse_overrides
+    from tracker.bobby2.params import parse_overrides
 
-    overrides = parse_overrides(items)
-    Bobby2Params(**overrides)  # raises Bobby2ParamsError naming the field and its range
-    return overrides
+    return parse_overrides(items)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
