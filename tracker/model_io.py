@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 METADATA_KEY = "bobby2"
 
@@ -55,6 +55,16 @@ class ModelSpec:
 def model_paths(stem: Path) -> tuple[Path, Path]:
     """(exemplar, track) ONNX paths for a model stem such as tracker/models/bobby2_pi."""
     return stem.with_name(stem.name + ".exemplar.onnx"), stem.with_name(stem.name + ".track.onnx")
+
+
+def read_metadata(source: str | Path | Any) -> ModelSpec | None:
+    """The ModelSpec in an ONNX file's metadata_props[METADATA_KEY] (`source`: a path or a loaded
+    ModelProto), None when it has none: callers say what to do about that in their own words."""
+    import onnx
+
+    proto = source if isinstance(source, onnx.ModelProto) else onnx.load(str(source), load_external_data=False)
+    meta = {p.key: p.value for p in proto.metadata_props}
+    return ModelSpec.from_json(meta[METADATA_KEY]) if METADATA_KEY in meta else None
 
 
 def write_metadata(path: str | Path, spec: ModelSpec) -> None:

@@ -109,19 +109,17 @@ def _derived(args: argparse.Namespace, spec: ModelSpec) -> None:
 
 def _from_onnx(args: argparse.Namespace) -> int:
     """`--from-onnx`: the fp32 graphs at --out stay; the self-check reference (and int8) are made again."""
-    import onnx
-
-    from tracker.model_io import METADATA_KEY
+    from tracker.model_io import METADATA_KEY, read_metadata
     from tracker.training import TrainingError
 
     _, tr_path = model_paths(args.out)
     try:
         if not tr_path.is_file():
             raise ExportError(f"--from-onnx: {tr_path} is missing (export the fp32 graphs with --checkpoint first)")
-        meta = {p.key: p.value for p in onnx.load(str(tr_path)).metadata_props}
-        if METADATA_KEY not in meta:
+        spec = read_metadata(tr_path)
+        if spec is None:
             raise ExportError(f"--from-onnx: {tr_path} has no metadata_props[{METADATA_KEY!r}]; export it again")
-        _derived(args, ModelSpec.from_json(meta[METADATA_KEY]))
+        _derived(args, spec)
     except (TrainingError, ExportError) as exc:
         log.error("%s", exc)
         return 2

@@ -438,14 +438,11 @@ def _quantize_both(pair: _Pair, work: Path, keep: dict[str, tuple[str, ...]]) ->
 
 
 def _read_spec(path: Path) -> ModelSpec:
-    import onnx
+    from tracker.model_io import METADATA_KEY, read_metadata
 
-    from tracker.model_io import METADATA_KEY
-
-    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
-    if METADATA_KEY not in meta:
+    spec = read_metadata(path)
+    if spec is None:
         raise QuantizeError(f"{path}: no metadata_props[{METADATA_KEY!r}]; export the fp32 graphs first")
-    spec = ModelSpec.from_json(meta[METADATA_KEY])
     if spec.head != "map":
         raise QuantizeError(f"{path}: int8 is measured on the map head (obj, cls, loc); this head is {spec.head!r}")
     return spec

@@ -18,7 +18,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from tracker.model_io import ModelSpec, model_paths
+from tracker.model_io import ModelSpec, model_paths, read_metadata
 
 
 class ResizeError(Exception):
@@ -29,17 +29,6 @@ def _nanotrack_checkpoint() -> Path:
     from tracker.registry import default_nano_dir
 
     return default_nano_dir() / "pytorch" / "nanotrackv2.pth"
-
-
-def _read_spec(track_path: Path) -> ModelSpec:
-    import onnx
-
-    from tracker.model_io import METADATA_KEY
-
-    meta = {p.key: p.value for p in onnx.load(str(track_path), load_external_data=False).metadata_props}
-    if METADATA_KEY not in meta:
-        raise ResizeError(f"{track_path}: no BOBBY2 metadata; not a model of this project")
-    return ModelSpec.from_json(meta[METADATA_KEY])
 
 
 def resize_model(stem: Path, search_size: int, out: Path, nanotrack: Path | None = None, beta: int | None = None) -> ModelSpec:
@@ -56,7 +45,10 @@ def resize_model(stem: Path, search_size: int, out: Path, nanotrack: Path | None
     _, track_path = model_paths(stem)
     if not track_path.is_file():
         raise ResizeError(f"{track_path} is missing")
-    spec = _read_spec(track_path)
+    proto = onnx.load(str(track_path))  # once: the spec and the weights both come from it
+    spec = read_metadata(proto)
+    if spec is None:
+        raise ResizeError(f"{track_path}: no BOBBY2 metadata; not a model of this project")
     if spec.variant != "pi" or spec.quantized:
         raise ResizeError(f"{track_path}: only fp32 pi models can be resized (variant {spec.variant}, quantized {spec.quantized})")
     if search_size < spec.exemplar_size or (search_size - spec.exemplar_size) % spec.stride:
@@ -68,7 +60,7 @@ def resize_model(stem: Path, search_size: int, out: Path, nanotrack: Path | None
     )
     model = Bobby2Pi(config).eval()
     load_nanotrack_state(model.backbone, model.head, read_nanotrack_checkpoint(nanotrack or _nanotrack_checkpoint()))
-    weights = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(track_path)).graph.initializer}
+    weights = {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
     # NanoTrack's parts come from its checkpoint; the mean fusion's modules hold unused weights.
     own = {k: v for k, v in model.state_dict().items() if not k.startswith(("backbone.", "head.", "fusion"))}
     missing = [k for k in own if f"model.{k}" not in weights]
