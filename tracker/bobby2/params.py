@@ -123,8 +123,9 @@ class Bobby2Params:
     path or another person in other clothes is refused whatever its objectness. Off when the init
     box cannot be told from its surround by colour. Issue 26: `sim --scenario leaves-view` re-locked
     on a dirt path after the target left (objectness 0.5-0.6) and ended ENGAGED; with the gate it
-    passes with both models. On the 40 dev clips (one run each, AMD EPYC with VNNI): TNR 0.796 ->
-    0.926, TPR 0.924 -> 0.913, AO 0.657 -> 0.655, wrong 0.015 -> 0.014. Measured and not kept: the
+    passes with both models. On the 33 dev videos, 7 starts each (robust protocol, AMD EPYC with
+    VNNI), minus no gate: AO -0.000 [-0.004, +0.004], TPR -0.007 [-0.020, +0.002], TNR +0.024 (one
+    video has absent frames), wrong -0.004 [-0.012, +0.001]. Measured and not kept: the
     same check as a veto while tracking (3 or 8 failing frames in a row -> absent) cost 0.12 AO and
     raised wrong to 0.10 (the init colours go stale as the target turns; the re-detection that
     followed found other things), and a colour "rescue" of objectness 0.15-0.3 frames gained at most

@@ -539,37 +539,36 @@ class Bobby2Tracker:
         threshold = p.presence_threshold
         if relocking and p.relock_threshold is not None:
             threshold = max(threshold, p.relock_threshold)
-        # The proposal at the belief's size, in frame pixels: what the colour model and the gate judge
-        # (a widened window's box size is coarse, and the target does not change size while unseen).
-        cx, cy = (center[0] + (prop.cx - X / 2.0) / scale, center[1] + (prop.cy - X / 2.0) / scale)
-        w, h = self._size
-        cand = (cx - w / 2.0, cy - h / 2.0, w, h)
-        coarse = widened or side > _COARSE * normal_side
         detected = obj >= threshold
         present = detected
         shown: Box | None = None  # a candidate being confirmed is shown (still absent) instead of the belief
-        # A close look (not a coarse sighting, whose position is rough) must hold the target's colours.
-        if detected and relocking and p.colour_gate and not coarse and not self.colour.check(frame, cand).passed:
-            self.gate.miss()
-            self._look_side = 0.0
-            present = False
-            log.debug("%s: frame %d candidate at %s (objectness %.3f) not re-locked: colours of the "
-                      "surround, not the target", self.name, self._frame, tuple(round(v) for v in cand), obj)
-        elif detected and relocking:
-            verdict = self.gate.check(
-                (cx, cy),
-                self._lost,
-                lambda: self._similarity(self.exemplar_features(frame, cand)),
-                coarse=coarse,
-                dip=self._lost <= p.redetect_patience and not confirming,
-            )
-            present = verdict.accept
-            self._look_side = side / 2.0 if verdict.pending else 0.0
-            if verdict.pending:
-                shown = cand
+        if detected and relocking:
+            # The candidate is judged at the belief's size: a widened window's box size is coarse,
+            # and the target does not change size while unseen any more than the belief does.
+            cx, cy = (center[0] + (prop.cx - X / 2.0) / scale, center[1] + (prop.cy - X / 2.0) / scale)
+            w, h = self._size
+            cand = (cx - w / 2.0, cy - h / 2.0, w, h)
+            coarse = widened or side > _COARSE * normal_side
+            # A close look (not a coarse sighting, whose position is rough) must hold the target's colours.
+            if p.colour_gate and not coarse and not self.colour.check(frame, cand).passed:
+                self.gate.miss()
+                present = False
+                reason = "colours of the surround, not the target"
+            else:
+                verdict = self.gate.check(
+                    (cx, cy),
+                    self._lost,
+                    lambda: self._similarity(self.exemplar_features(frame, cand)),
+                    coarse=coarse,
+                    dip=self._lost <= p.redetect_patience and not confirming,
+                )
+                present, reason = verdict.accept, verdict.reason
+                if verdict.pending:
+                    shown = cand
+            self._look_side = side / 2.0 if shown is not None else 0.0
             if not present:
                 log.debug("%s: frame %d candidate at %s (objectness %.3f) not re-locked: %s",
-                          self.name, self._frame, tuple(round(v) for v in cand), obj, verdict.reason)
+                          self.name, self._frame, tuple(round(v) for v in cand), obj, reason)
         elif relocking:
             self.gate.miss()
             self._look_side = 0.0
