@@ -147,13 +147,20 @@ def export_fp32(model: Bobby2Pi | Bobby2Paper, stem: Path, extra: dict[str, obje
     return ex_path, tr_path, spec
 
 
+def track_macs(model: Bobby2Pi | Bobby2Paper) -> int:
+    """Multiply-accumulates of one run of the exported track graph (one tracked frame)."""
+    from tracker.training.models import count_macs
+
+    _, x, zbuf, zmask = example_inputs(model)
+    _, track, _ = _graphs(model)
+    return count_macs(track, x, zbuf, zmask)
+
+
 def provenance(blob: dict[str, Any], checkpoint: Path, model: Bobby2Pi | Bobby2Paper) -> dict[str, object]:
     import torch
 
     from tracker.training.models import count_macs, count_params
 
-    _, x, zbuf, zmask = example_inputs(model)
-    _, track, _ = _graphs(model)
     state = blob.get("state", {})
     history = state.get("history", [])
     best = max(history, key=lambda h: h.get("AO", -1.0)) if history else {}
@@ -166,7 +173,7 @@ def provenance(blob: dict[str, Any], checkpoint: Path, model: Bobby2Pi | Bobby2P
         "val_videos": blob.get("data", {}).get("val", []),
         "val_AO_training_loop": best.get("AO"),
         "val_step_of_best": best.get("step"),
-        "macs_track": count_macs(track, x, zbuf, zmask),
+        "macs_track": track_macs(model),
         "macs_exemplar": count_macs(model.backbone, z) if hasattr(model, "backbone") else None,
         "params": count_params(model),
         "box_from": getattr(cfg, "box_from", "fused"),

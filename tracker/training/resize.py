@@ -39,7 +39,7 @@ def resize_model(stem: Path, search_size: int, out: Path, nanotrack: Path | None
     from onnx import numpy_helper
 
     from tracker.training.backbone import load_nanotrack_state, read_nanotrack_checkpoint
-    from tracker.training.export import export_fp32
+    from tracker.training.export import export_fp32, track_macs
     from tracker.training.models import PI, Bobby2Pi
 
     _, track_path = model_paths(stem)
@@ -72,13 +72,8 @@ def resize_model(stem: Path, search_size: int, out: Path, nanotrack: Path | None
             if tuple(src.shape) != tuple(t.shape):
                 raise ResizeError(f"{track_path}: weight {k} has shape {tuple(src.shape)}, expected {tuple(t.shape)}")
             t.copy_(src)
-    from tracker.training.export import _graphs, example_inputs
-    from tracker.training.models import count_macs
-
-    _, x, zbuf, zmask = example_inputs(model)
-    _, track, _ = _graphs(model)
     extra = {**spec.extra, "resized_from": str(stem), "created_by": "python -m tracker.training.resize",
-             "macs_track": count_macs(track, x, zbuf, zmask)}
+             "macs_track": track_macs(model)}
     _, _, new = export_fp32(model, out, extra)
     return new
 
