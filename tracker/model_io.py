@@ -57,6 +57,12 @@ def model_paths(stem: Path) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".exemplar.onnx"), stem.with_name(stem.name + ".track.onnx")
 
 
+def wide_path(stem: Path) -> Path:
+    """The optional wide-look track graph of a model stem: the same track graph at a larger search
+    crop (``<stem>.wide.onnx``, made by ``python -m tracker.training.resize --wide``)."""
+    return stem.with_name(stem.name + ".wide.onnx")
+
+
 def read_metadata(source: str | Path | Any) -> ModelSpec | None:
     """The ModelSpec in an ONNX file's metadata_props[METADATA_KEY] (`source`: a path or a loaded
     ModelProto), None when it has none: callers say what to do about that in their own words."""

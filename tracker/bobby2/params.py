@@ -116,6 +116,20 @@ class Bobby2Params:
     relock_history: int = 64
     """Similarity samples kept for the calibration (the newest; the init jitters come first)."""
 
+    # --- a wider second look on the frame the target seems to vanish ---
+    wide_look: bool = True
+    """On the frame objectness falls below the bar in the normal window while tracking, run the
+    model's wide track graph (``<stem>.wide.onnx``: the same weights at a 255-px crop, NanoTrack's,
+    the target at the same scale in a 1.34x wider window) on that frame before calling the target
+    gone; a detection there must hold the target's colours (the colour check of `colour_gate`). A
+    small target that jumped out of the 191-px window (camera shake, a turn, otb_Surfer's 31-px jump
+    at 25 px size) is still in the wide one, where it used to be lost and held as "gone" for 20 frames.
+    Measured on the 33 dev videos, 7 quick starts each (AMD EPYC with VNNI), minus without it: AO
+    +0.011 [+0.001, +0.025], TPR +0.016 [+0.004, +0.035], TNR -0.006, wrong -0.002 [-0.018, +0.015].
+    Also on every lost frame up to the patience: AO +0.014, TPR +0.027, TNR -0.23 (votlt_yamaha's
+    absence: the wider window found other things); without the colour check AO +0.017, TNR -0.33.
+    Costs a 255-px run (1.4x a normal one) on those frames only, about 1 % of tracked frames."""
+
     # --- colour: a second opinion independent of the network (tracker/bobby2/colour.py) ---
     colour_gate: bool = True
     """A re-lock candidate (also one after a short dip) must hold the operator's target's colours

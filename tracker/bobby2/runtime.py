@@ -40,7 +40,7 @@ from tracker.bobby2.colour import ColourModel
 from tracker.bobby2.params import Bobby2Params
 from tracker.bobby2.postprocess import MapDecoder, Proposal, decode_box
 from tracker.crop import box_from_crop, context_side, crop_square
-from tracker.model_io import METADATA_KEY, ModelSpec, model_paths
+from tracker.model_io import METADATA_KEY, ModelSpec, model_paths, wide_path
 
 log = logging.getLogger(__name__)
 
@@ -254,6 +254,45 @@ class RelockGate:
 _COARSE = 1.5
 
 
+class WideLook:
+    """The model's track graph at a larger search crop (``<stem>.wide.onnx``), run on the frame where
+    the normal window loses the target: the same weights, the target at the same scale in the crop,
+    a window `ratio` times wider. Owns its session, decoder and reused buffers."""
+
+    def __init__(self, path: Path, spec: ModelSpec, params: Bobby2Params) -> None:
+        self.path = path
+        self.session = _open_session(path, params.threads)
+        wide = _read_spec(self.session, path)
+        if wide.head != "map" or wide.exemplar_size != spec.exemplar_size or wide.beta != spec.beta or wide.feature_shape != spec.feature_shape:
+            raise ModelFileError(f"{path}: not a wide copy of the track graph (its spec: {wide.to_json()})")
+        if wide.search_size <= spec.search_size:
+            raise ModelFileError(f"{path}: search size {wide.search_size} is not wider than the track graph's {spec.search_size}")
+        _check_io(self.session, path, {"x": (1, 3, wide.search_size, wide.search_size),
+                                       "zbuf": (1, wide.beta, *wide.feature_shape), "zmask": (1, wide.beta)}, {"obj", "cls", "loc"})
+        self.spec = wide
+        self.ratio = wide.search_size / spec.search_size
+        self.decoder = MapDecoder(wide.score_size, wide.stride, wide.score_offset, params.penalty_k, params.window_influence, params.size_lr)
+        X = wide.search_size
+        self._crop = np.empty((X, X, 3), np.uint8)
+        self._chw = np.empty((3, X, X), np.uint8)
+        self._planes = [self._chw[c] for c in range(3)]
+        self._x = np.empty((1, 3, X, X), np.float32)
+
+    def look(
+        self, frame: np.ndarray, center: tuple[float, float], side: float, pad: tuple[float, float, float],
+        buffer: ExemplarBuffer, size: tuple[float, float],
+    ) -> tuple[float, Proposal, float]:
+        """(objectness, proposal in wide-crop pixels, crop scale) of a window `ratio` x `side` at `center`."""
+        X = self.spec.search_size
+        _, scale = crop_square(frame, center, side * self.ratio, X, pad, out=self._crop)
+        cv2.split(self._crop, self._planes)
+        np.copyto(self._x[0], self._chw, casting="unsafe")
+        obj, cls, loc = self.session.run(["obj", "cls", "loc"], {"x": self._x, "zbuf": buffer.zbuf, "zmask": buffer.zmask})
+        o = float(np.asarray(obj).reshape(-1)[0])
+        o = min(max(o, 0.0), 1.0) if math.isfinite(o) else 0.0
+        return o, self.decoder.decode(cls, loc, size[0] * scale, size[1] * scale), scale
+
+
 class Bobby2Tracker:
     """BOBBY2 (exemplar buffer + scene objectness) behind the `tracker.base.Tracker` protocol."""
 
@@ -325,6 +364,14 @@ class Bobby2Tracker:
         self._xchw = np.empty((3, X, X), np.uint8)
         self._zplanes = [self._zchw[c] for c in range(3)]
         self._xplanes = [self._xchw[c] for c in range(3)]
+        self.wide: WideLook | None = None
+        if params.wide_look and spec.head == "map":
+            wpath = wide_path(stem)
+            if wpath.is_file():
+                self.wide = WideLook(wpath, spec, params)
+            else:  # a model exported without one still tracks, as before the wide look
+                log.warning("%s: no wide look (%s is missing; make it with "
+                            "`python -m tracker.training.resize --model %s --wide`)", name, wpath, stem)
         self.gate = RelockGate(params)
         self.colour = ColourModel(bar_fraction=params.colour_bar_fraction)
         self.last_timings: dict[str, float] = {}
@@ -540,6 +587,9 @@ class Bobby2Tracker:
         if relocking and p.relock_threshold is not None:
             threshold = max(threshold, p.relock_threshold)
         detected = obj >= threshold
+        if not detected and not relocking and self.wide is not None:
+            detected, obj, prop, scale, X, side = self._wide_look(frame, center, side, threshold, obj, prop, scale, X)
+            self.search_side = side
         present = detected
         shown: Box | None = None  # a candidate being confirmed is shown (still absent) instead of the belief
         if detected and relocking:
@@ -575,7 +625,7 @@ class Bobby2Tracker:
         if present:
             if relocking and self._lost > p.redetect_patience:
                 self.buffer.restart_cadence()  # a re-found target earns its way into the buffer again
-            self._accept(prop, center, scale, W, H, relocking, widened)
+            self._accept(prop, center, scale, X, W, H, relocking, widened)
         else:
             if self._lost == 0:
                 self.gate.lose(self._last_tracked_center, self._size)
@@ -603,6 +653,27 @@ class Bobby2Tracker:
         box = self._clipped(shown, W, H) if shown is not None else self._reported_box(W, H)
         return TrackResult(box, obj, present)
 
+    def _wide_look(
+        self, frame: np.ndarray, center: tuple[float, float], side: float, threshold: float, obj: float, prop: Proposal,
+        scale: float, X: int,
+    ) -> tuple[bool, float, Proposal, float, int, float]:
+        """The frame the target seems to vanish: look again, wider (`WideLook`), before calling it gone.
+        A detection there counts only if it holds the target's colours (the wider window shows more
+        of the scene: without the check the one dev video with absent frames, votlt_yamaha, lost a
+        third of its right "gone" verdicts). Returns (detected, obj, prop, scale, crop size, side),
+        the normal look's values when the wide one finds nothing."""
+        assert self.wide is not None
+        w_obj, w_prop, w_scale = self.wide.look(frame, center, side, self._pad, self.buffer, self._size)
+        if w_obj < threshold:
+            return False, obj, prop, scale, X, side
+        Xw = self.wide.spec.search_size
+        cx, cy = center[0] + (w_prop.cx - Xw / 2.0) / w_scale, center[1] + (w_prop.cy - Xw / 2.0) / w_scale
+        w, h = self._size
+        if self.params.colour_gate and not self.colour.check(frame, (cx - w / 2.0, cy - h / 2.0, w, h)).passed:
+            log.debug("%s: frame %d wide look found colours of the surround, not the target", self.name, self._frame)
+            return False, obj, prop, scale, X, side
+        return True, w_obj, w_prop, w_scale, Xw, side * self.wide.ratio
+
     def _similarity(self, zf: np.ndarray) -> float:
         """How much a candidate looks like the target: its best cosine over the buffered exemplars
         (slot 0 and the refreshed views of the confidently tracked target)."""
@@ -613,10 +684,11 @@ class Bobby2Tracker:
         return max(_cosine(zf, self.buffer.zbuf[0, k]) for k in slots)
 
     def _accept(
-        self, prop: Proposal, center: tuple[float, float], scale: float, W: int, H: int, relocking: bool, widened: bool
+        self, prop: Proposal, center: tuple[float, float], scale: float, crop_size: int, W: int, H: int, relocking: bool,
+        widened: bool,
     ) -> None:
         """Move the belief to the proposal (size smoothed unless re-locked from a widened window)."""
-        bx, by, bw, bh = box_from_crop((prop.cx - prop.w / 2.0, prop.cy - prop.h / 2.0, prop.w, prop.h), center, scale, self.spec.search_size)
+        bx, by, bw, bh = box_from_crop((prop.cx - prop.w / 2.0, prop.cy - prop.h / 2.0, prop.w, prop.h), center, scale, crop_size)
         cx = min(max(bx + bw / 2.0, 0.0), float(W))
         cy = min(max(by + bh / 2.0, 0.0), float(H))
         lr = prop.lr  # also on re-lock: a look-alike of another size must not resize the belief at once

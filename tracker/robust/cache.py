@@ -64,7 +64,7 @@ def _model_files(spec: TrackerSpec, config: BuildConfig) -> list[Path]:
 
     if spec.name in registry.BOBBY2_NAMES:
         from tracker.bobby2 import model_stem
-        from tracker.model_io import model_paths
+        from tracker.model_io import model_paths, wide_path
 
         if config.bobby2_model is not None:
             stem = Path(config.bobby2_model)
@@ -72,7 +72,7 @@ def _model_files(spec: TrackerSpec, config: BuildConfig) -> list[Path]:
                 stem = stem.with_name(stem.name + "-int8")
         else:
             stem = model_stem(spec.name)
-        return list(model_paths(stem))
+        return [*model_paths(stem), wide_path(stem)]  # file_hash says "missing" for a model without a wide graph
     if spec.name in getattr(registry, "PAPER_NAMES", ()):
         from tracker.research_cache import default_siamfc_dir
 

@@ -78,19 +78,61 @@ def resize_model(stem: Path, search_size: int, out: Path, nanotrack: Path | None
     return new
 
 
+def write_wide(stem: Path, search_size: int = 255, calib: Path | None = None) -> list[Path]:
+    """The wide-look graph of `stem` (``<stem>.wide.onnx``: its track graph at `search_size`, the
+    runtime's `Bobby2Params.wide_look`) and, with `calib` (a GOT-10k folder of training clips), its
+    int8 copy ``<stem>-int8.wide.onnx`` quantised as `export --int8` quantises (quantize.py's recipe
+    and stored keep-float list). Returns the files written."""
+    import shutil
+    import tempfile
+
+    from tracker.model_io import wide_path
+    from tracker.training.quantize import int8_stem, quantize_model
+
+    written = []
+    with tempfile.TemporaryDirectory(prefix="tu3-wide-") as tmp:
+        work = Path(tmp) / stem.name
+        spec = resize_model(stem, search_size, work)
+        shutil.copyfile(model_paths(work)[1], wide_path(stem))
+        written.append(wide_path(stem))
+        if calib is not None:
+            quantize_model(None, work, calib, spec, progress=False)
+            shutil.copyfile(model_paths(int8_stem(work))[1], wide_path(int8_stem(stem)))
+            written.append(wide_path(int8_stem(stem)))
+    return written
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m tracker.training.resize",
         description="Re-export a BOBBY2 pi model at another search-crop size (same weights). "
-        "Example: --model tracker/models/bobby2_pi --search-size 255 --out runs/b255/bobby2_pi",
+        "Example: --model tracker/models/bobby2_pi --search-size 255 --out runs/b255/bobby2_pi; "
+        "--wide writes the runtime's wide-look graph beside the model instead: "
+        "--model tracker/models/bobby2_pi --wide --calib ../shared/data/sot (also its int8 copy)",
     )
     parser.add_argument("--model", type=Path, required=True, help="model stem (files <stem>.exemplar.onnx, <stem>.track.onnx)")
-    parser.add_argument("--search-size", type=int, required=True, help="search crop side in pixels, e.g. 255 (NanoTrack's)")
+    parser.add_argument("--search-size", type=int, help="search crop side in pixels, e.g. 255 (NanoTrack's; the default with --wide)")
     parser.add_argument("--beta", type=int, help="buffer slots (default: the model's)")
-    parser.add_argument("--out", type=Path, required=True, help="output stem")
+    parser.add_argument("--out", type=Path, help="output stem (not with --wide)")
+    parser.add_argument("--wide", action="store_true", help="write <model>.wide.onnx, the track graph at --search-size")
+    parser.add_argument("--calib", type=Path, help="with --wide: also write <model>-int8.wide.onnx, calibrated on this GOT-10k folder")
     args = parser.parse_args(argv)
+    if args.wide == (args.out is not None):
+        print("resize: give either --out STEM or --wide", file=sys.stderr)
+        return 2
+    if args.calib is not None and not args.wide:
+        print("resize: --calib goes with --wide", file=sys.stderr)
+        return 2
+    size = args.search_size or (255 if args.wide else None)
+    if size is None:
+        print("resize: --search-size is required with --out (e.g. 255)", file=sys.stderr)
+        return 2
     try:
-        spec = resize_model(args.model, args.search_size, args.out, beta=args.beta)
+        if args.wide:
+            for path in write_wide(args.model, size, args.calib):
+                print(f"wrote {path}")
+            return 0
+        spec = resize_model(args.model, size, args.out, beta=args.beta)
     except (ResizeError, OSError) as exc:
         print(f"resize: {exc}", file=sys.stderr)
         return 2
