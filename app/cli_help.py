@@ -92,8 +92,9 @@ HELP: dict[str, tuple[str, str]] = {
         "background patches and report the success rate at overlap 0.25/0.50/0.75/0.90. 'dropping':\n"
         "skip every eta-th frame and report accuracy and the measured speed-up against eta/(eta-1).\n"
         "Both run on the validation clips of --dataset (default ../shared/data/sot, or the project's\n"
-        "rendered clips).",
-        "tu3-follow experiment dropping --report out/dropping.json",
+        "rendered clips), with the shipped BOBBY2 or, --tracker bobby2-paper(-fd30), the paper's parts\n"
+        "on SiamFC (tracker/paper/).",
+        "tu3-follow experiment dropping --tracker bobby2-paper-fd30 --max-frames 80 --report out/dropping-paper.json",
     ),
     "gcs": (
         "Ground-station commands from a terminal: follow a box or a point, stop, change a parameter in\n"

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from test_bobby2_runtime import box_of, scene, write_toy_model
 
+from tests.conftest import shared_path
 from tracker import experiments
 from tracker.bobby2 import Bobby2Params, Bobby2Tracker
 
@@ -131,3 +132,114 @@ def test_parameter_overrides_are_typed_and_checked():
     assert experiments.parse_overrides(["relock_buffer_views=True"]) == {"relock_buffer_views": True}
     with pytest.raises(experiments.ExperimentError, match="true/false"):
         experiments.parse_overrides(["relock_buffer_views=maybe"])
+
+
+# ----------------------------------------------------------------------------- bobby2-paper (PaperTracker)
+# Real clips of ../shared/data/sot and SiamFC's nets from ../shared/peers/siamfc (skipped when absent);
+# bobby2-paper-fd30 (the 30 %-width student) on a few frames keeps them cheap.
+PAPER = "bobby2-paper-fd30"
+PAPER_CLIP = "car16_1"
+PAPER_FRAMES = 12
+
+
+def _paper_data() -> Path:
+    shared_path("peers", "siamfc")
+    return shared_path("data", "sot")
+
+
+def test_paper_names_run_the_paper_tracker_not_the_box_head():
+    from tracker.paper import PaperTracker
+
+    _paper_data()
+    setup = experiments.ExperimentSetup(model=None, name=PAPER, xi=7, overrides={"beta_max": 3})
+    t = setup.tracker(eta=2)
+    assert isinstance(t, PaperTracker)
+    assert (t.paper.backbone, t.paper.beta, t.paper.xi, t.paper.eta) == ("siamfc-fd30", 3, 7, 2)
+    assert experiments.exemplar_slots(t) is t
+
+
+def test_paper_dropping_drops_frames_at_eta_2_and_none_when_off(tmp_path):
+    data = _paper_data()
+    report = tmp_path / "drop.json"
+    args = parse(
+        ["dropping", "--dataset", str(data), "--sequences", PAPER_CLIP, "--tracker", PAPER, "--max-frames",
+         str(PAPER_FRAMES), "--etas", "off,2", "--report", str(report), "--no-progress"]
+    )
+    assert experiments.run(args) == 0
+    rep = json.loads(report.read_text())
+    assert rep["tracker"] == PAPER and rep["model"] == f"{PAPER} (siamfc-fd30)"
+    assert rep["config"]["paper_params"]["backbone"] == "siamfc-fd30"
+    off, two = rep["rows"]
+    assert (off["eta"], two["eta"]) == (None, 2)
+    assert off["dropped_share"] == 0.0
+    # 11 updates after the init frame: frames 2, 4, ..., 10 of them dropped
+    assert two["frames"] == PAPER_FRAMES - 1 and two["dropped_share"] == pytest.approx(5 / 11)
+    assert two["AO"] is not None and off["AO"] > 0.3
+
+
+def test_paper_distractors_sit_in_the_buffer_and_survive_refreshes():
+    from tracker.datasets import load_got10k_sequence
+
+    seq = load_got10k_sequence(_paper_data() / PAPER_CLIP)
+    # xi=2 and no objectness gate on refreshes: the buffer refreshes every other frame
+    setup = experiments.ExperimentSetup(model=None, name=PAPER, xi=2, overrides={"refresh_obj_threshold": 0.0})
+    t = experiments.DistractorBufferTracker(setup.tracker(), 2, seed=0)  # 50 % of beta=4
+    i = seq.first_present()
+    frame0, box0 = seq.read_frame(i), tuple(float(v) for v in seq.boxes[i])
+    t.init(frame0, box0)
+    inner = t.inner
+    assert inner.active_slots == 4 and inner.filled_slots == 4
+    k0 = inner.slot_kernel(0)
+    np.testing.assert_array_equal(inner.slot_kernel(1), k0)  # the positive: a copy of the init exemplar
+    distractors = [inner.slot_kernel(k) for k in (2, 3)]
+    for d, b in zip(distractors[::-1], t.distractor_boxes, strict=True):  # slot 3 = first box, slot 2 = second
+        assert not np.allclose(d, k0)
+        np.testing.assert_allclose(d, inner.exemplar_kernel(frame0, b), rtol=1e-5, atol=1e-5)
+        x, y, w, h = box0
+        assert b[0] + b[2] < x or b[0] > x + w or b[1] + b[3] < y or b[1] > y + h  # away from the target
+    for j in range(1, 7):
+        t.update(seq.read_frame(i + j))
+    assert inner.refreshes >= 2
+    assert not np.array_equal(inner.slot_kernel(1), k0)  # the refreshes went into the positive slot ...
+    for k, d in zip((2, 3), distractors, strict=True):  # ... and the distractors are still there
+        np.testing.assert_array_equal(inner.slot_kernel(k), d)
+    np.testing.assert_array_equal(inner.slot_kernel(0), k0)
+
+
+def test_paper_distractor_experiment_completes(tmp_path, capsys):
+    data = _paper_data()
+    report = tmp_path / "dist.json"
+    args = parse(
+        ["distractors", "--dataset", str(data), "--sequences", PAPER_CLIP, "--tracker", PAPER, "--max-frames",
+         str(PAPER_FRAMES), "--percents", "50", "--report", str(report), "--no-progress"]
+    )
+    assert experiments.run(args) == 0
+    (row,) = json.loads(report.read_text())["rows"]
+    assert (row["distractor_pct"], row["distractor_slots"], row["beta"]) == (50, 2, 4)
+    assert row["AO"] is not None and row["SR25"] >= row["SR50"] >= row["SR75"] >= row["SR90"]
+    assert "| 50 | 2 |" in capsys.readouterr().out
+
+
+def test_paper_options_are_checked_in_one_line(tmp_path, capsys):
+    data = tmp_path / "no-data-needed"  # refused before any data or model is touched
+    base = ["--dataset", str(data), "--tracker", PAPER, "--report", str(tmp_path / "r.json"), "--no-progress"]
+    args = parse(["dropping", *base, "--set", "presence_treshold=0.3"])
+    assert experiments.run(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "presence_treshold" in err and "presence_threshold" in err
+    args = parse(["distractors", *base, "--model", str(tmp_path / "stem")])
+    assert experiments.run(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--model" in err
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_paper_overrides_are_typed_and_reserved_flags_refused():
+    got = experiments.parse_overrides(["beta_max=3", "presence_threshold=0", "hold_when_absent=no"], PAPER)
+    assert got == {"beta_max": 3, "presence_threshold": 0.0, "hold_when_absent": False}
+    assert isinstance(got["beta_max"], int)
+    for item in ("xi=5", "eta=2", "threads=2", "drop_budget_ms=off", "backbone=siamfc"):  # flags / not the paper's
+        with pytest.raises(experiments.ExperimentError, match=item.split("=")[0]):
+            experiments.parse_overrides([item], PAPER)
+    with pytest.raises(experiments.ExperimentError, match="not an integer"):
+        experiments.parse_overrides(["beta_max=two"], PAPER)

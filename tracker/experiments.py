@@ -11,6 +11,13 @@
 
 Both go through `tracker.evaluation.evaluate` (the same protocol and metrics as ``tu3-follow eval``)
 on the validation videos by default, print a table and write a JSON report.
+
+``--tracker`` picks the tracker: the pi runtime (``bobby2``, ``bobby2-int8``: `tracker.bobby2.Bobby2Tracker`
+on a model stem, ``--model`` to swap it) or the paper's BOBBY2 on SiamFC (``bobby2-paper``,
+``bobby2-paper-fd30``: `tracker.paper.PaperTracker`, built as `tracker.registry` builds it for ``eval``;
+``--set`` takes its names, tracker/paper/params.py). For PaperTracker the distractor slots are also
+*held*: its refreshes rotate through slots 1..β-1 rather than shift a FIFO, so a held slot keeps the
+new views in the other slots instead of swallowing them.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -44,11 +51,84 @@ class ExperimentError(Exception):
 
 
 # ----------------------------------------------------------------------------------- tracker wrappers
+class ExemplarSlots(Protocol):
+    """What the distractor experiment needs of a tracker's exemplar buffer (both tracker kinds).
+
+    `tracker.paper.PaperTracker` is one itself; the pi runtime's `Bobby2Tracker` is seen through
+    `Bobby2Slots` (its buffer object). Kernels are whatever the tracker's exemplar graph makes.
+    """
+
+    @property
+    def active_slots(self) -> int:
+        """Slots in use (β); slot 0 holds the init exemplar."""
+        ...
+
+    @property
+    def refreshes(self) -> int:
+        """Buffer refreshes since init (a change means the slots may have moved)."""
+        ...
+
+    def exemplar_kernel(self, frame: np.ndarray, box: Box) -> np.ndarray:
+        """The exemplar kernel of `box` in `frame`."""
+        ...
+
+    def slot_kernel(self, index: int) -> np.ndarray:
+        """A copy of slot `index`'s kernel."""
+        ...
+
+    def set_slot(self, index: int, kernel: np.ndarray, *, hold: bool = False) -> None:
+        """Put `kernel` in slot `index`; `hold`: keep refreshes out of it where the tracker can."""
+        ...
+
+
+class Bobby2Slots:
+    """`ExemplarSlots` of a pi-runtime `Bobby2Tracker` (its `ExemplarBuffer`; the tracker is not changed).
+
+    `hold` is not needed there: a refresh shifts the FIFO, the wrapper puts the distractors back in the
+    last slots, and slot 1 always has the newest view.
+    """
+
+    def __init__(self, tracker: Any) -> None:
+        self.tracker = tracker
+
+    @property
+    def active_slots(self) -> int:
+        return int(self.tracker.buffer.active)
+
+    @property
+    def refreshes(self) -> int:
+        return int(self.tracker.buffer.refresh_count)
+
+    def exemplar_kernel(self, frame: np.ndarray, box: Box) -> np.ndarray:
+        return np.asarray(self.tracker.exemplar_features(frame, box), np.float32)
+
+    def slot_kernel(self, index: int) -> np.ndarray:
+        return np.asarray(self.tracker.buffer.zbuf[0, index]).copy()
+
+    def set_slot(self, index: int, kernel: np.ndarray, *, hold: bool = False) -> None:
+        self.tracker.buffer.set_slot(index, kernel)
+
+
+def exemplar_slots(tracker: Any) -> ExemplarSlots:
+    """The buffer view of `tracker`: a PaperTracker is its own, a Bobby2Tracker goes through `Bobby2Slots`."""
+    from tracker.paper import PaperTracker
+
+    if isinstance(tracker, PaperTracker):
+        return tracker
+    if hasattr(tracker, "buffer") and hasattr(tracker, "exemplar_features"):
+        return Bobby2Slots(tracker)
+    raise ExperimentError(f"{getattr(tracker, 'name', tracker)!r} has no exemplar buffer to put distractors in")
+
+
 class DistractorBufferTracker:
-    """Wraps a `Bobby2Tracker` so that the last `n_distractors` buffer slots hold background patches."""
+    """Wraps a tracker with an exemplar buffer so that its last `n_distractors` slots hold background patches.
+
+    Works for the pi runtime's `Bobby2Tracker` and bobby2-paper's `PaperTracker` alike (`ExemplarSlots`).
+    """
 
     def __init__(self, tracker: Any, n_distractors: int, seed: int = 0) -> None:
-        active = tracker.buffer.active
+        self.slots = exemplar_slots(tracker)
+        active = self.slots.active_slots
         if not 0 <= n_distractors < active:
             raise ExperimentError(
                 f"{n_distractors} distractor slots do not fit a buffer of {active} active slots "
@@ -68,23 +148,23 @@ class DistractorBufferTracker:
 
     def init(self, frame: np.ndarray, box: Box) -> None:
         self.inner.init(frame, box)
-        buf = self.inner.buffer
-        first = buf.zbuf[0, 0].copy()
-        for k in range(1, buf.active):
-            buf.set_slot(k, first)
+        slots = self.slots
+        first = slots.slot_kernel(0)
+        for k in range(1, slots.active_slots):
+            slots.set_slot(k, first)
         self.distractor_boxes = background_boxes(frame.shape[1], frame.shape[0], box, self.n, self._rng)
-        self._distractors = [self.inner.exemplar_features(frame, b) for b in self.distractor_boxes]
+        self._distractors = [slots.exemplar_kernel(frame, b) for b in self.distractor_boxes]
         self._impose()
 
     def _impose(self) -> None:
-        buf = self.inner.buffer
-        for k, feat in enumerate(self._distractors):
-            buf.set_slot(buf.active - 1 - k, feat)
+        slots = self.slots
+        for k, kernel in enumerate(self._distractors):
+            slots.set_slot(slots.active_slots - 1 - k, kernel, hold=True)
 
     def update(self, frame: np.ndarray) -> TrackResult:
-        before = self.inner.buffer.refresh_count
+        before = self.slots.refreshes
         result: TrackResult = self.inner.update(frame)
-        if self.inner.buffer.refresh_count != before:
+        if self.slots.refreshes != before:
             self._impose()
         return result
 
@@ -147,32 +227,71 @@ class TimedTracker:
 
 
 # ----------------------------------------------------------------------------------- experiments
+#: --tracker names: the pi runtime's (a model stem, Bobby2Params) and the paper's on SiamFC (tracker/paper/)
+PI_NAMES = ("bobby2", "bobby2-int8")
+PAPER_NAMES = ("bobby2-paper", "bobby2-paper-fd30")
+TRACKER_CHOICES = (*PI_NAMES, *PAPER_NAMES)
+#: settings with flags of their own (--model, --threads, --xi; --etas for dropping), never --set
+RESERVED = ("model", "threads", "xi", "eta")
+
+
 @dataclass(frozen=True)
 class ExperimentSetup:
-    """What to run the experiments on: a model stem (or a tracker name) and base parameters."""
+    """What to run the experiments on: a tracker name (with a model stem for the pi runtime) and base parameters.
 
-    model: Path
+    For the pi names `model` is the stem and `overrides` are Bobby2Params fields; for the paper names
+    (`PAPER_NAMES`) `model` is unused and `overrides` are bobby2-paper ``--set`` names
+    (tracker/paper/params.py OVERRIDE_NAMES), the tracker built as the registry builds it.
+    """
+
+    model: Path | None
     name: str
     threads: int = 1
     xi: int = 10
     max_frames: int | None = None
     progress: bool = True
-    overrides: dict[str, Any] = field(default_factory=dict)  # other Bobby2Params fields (--set)
+    overrides: dict[str, Any] = field(default_factory=dict)  # --set (see above)
+
+    @property
+    def paper(self) -> bool:
+        return self.name in PAPER_NAMES
+
+    def paper_params(self, **overrides: Any) -> Any:
+        """The PaperParams a paper-name tracker runs with: the name's own, --set, ξ, then `overrides`."""
+        from tracker.paper import paper_params
+
+        return paper_params(self.name, {**self.overrides, "xi": self.xi, **overrides})
 
     def tracker(self, **overrides: Any) -> Any:
+        """A fresh tracker; `overrides` (e.g. ``eta=3``) on top of the setup's (same names for both kinds)."""
+        if self.paper:
+            from tracker.paper import build_paper
+
+            return build_paper(self.name, threads=self.threads, params=self.paper_params(**overrides))
         from tracker.bobby2 import Bobby2Params, Bobby2Tracker
 
+        if self.model is None:
+            raise ExperimentError(f"{self.name}: no model stem given")
         base = Bobby2Params(model=self.model, threads=self.threads, xi=self.xi, **self.overrides)
         return Bobby2Tracker(dataclasses.replace(base, **overrides), name=self.name)
 
 
-def parse_overrides(items: list[str]) -> dict[str, Any]:
-    """``--set key=value`` -> Bobby2Params overrides (model, threads, xi and eta have their own flags)."""
+def parse_overrides(items: list[str], tracker: str = "bobby2") -> dict[str, Any]:
+    """``--set key=value`` -> overrides for `tracker`: Bobby2Params fields for the pi names, bobby2-paper's
+    ``--set`` names for the paper names (model, threads, xi and eta have their own flags)."""
+    if tracker in PAPER_NAMES:
+        from tracker.paper.params import PaperParamsError
+        from tracker.paper.params import parse_overrides as parse_paper
+
+        try:
+            return parse_paper(items, reserved=RESERVED)
+        except PaperParamsError as exc:
+            raise ExperimentError(str(exc)) from exc
     from tracker.bobby2 import Bobby2ParamsError
     from tracker.bobby2.params import parse_overrides as parse
 
     try:
-        return parse(items, reserved=("model", "threads", "xi", "eta"))
+        return parse(items, reserved=RESERVED)
     except Bobby2ParamsError as exc:
         raise ExperimentError(str(exc)) from exc
 
@@ -194,8 +313,7 @@ def run_distractors(
 
     from tracker.evaluation import evaluate
 
-    probe = setup.tracker()
-    beta = probe.buffer.active
+    beta = exemplar_slots(setup.tracker()).active_slots
     rows = []
     for pct in tqdm(percents, desc="distractors", unit="setting", disable=not setup.progress):
         n = int(round(pct / 100.0 * beta))
@@ -356,11 +474,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         )
         p.add_argument("--report", type=Path, required=True, help="write the JSON report here")
         p.add_argument(
-            "--tracker", default="bobby2", choices=("bobby2", "bobby2-int8", "bobby2-paper"), help="shipped model"
+            "--tracker",
+            default="bobby2",
+            choices=TRACKER_CHOICES,
+            help="shipped tracker: the pi runtime (bobby2, bobby2-int8) or the paper's on SiamFC (bobby2-paper, "
+            "bobby2-paper-fd30)",
         )
-        p.add_argument("--model", type=Path, help="model stem to use instead of --tracker (<stem>.track.onnx ...)")
+        p.add_argument(
+            "--model", type=Path, help="pi runtime only: model stem to use instead of the shipped one (<stem>.track.onnx ...)"
+        )
         p.add_argument("--threads", type=positive_int, default=1, help="onnxruntime threads (default 1)")
-        p.add_argument("--xi", type=int, default=10, help="buffer refresh interval (default 10)")
+        p.add_argument("--xi", type=int, default=10, help="buffer refresh interval (default 10; 0 = never)")
         p.add_argument("--max-frames", type=positive_int, help="use only the first N frames of each sequence")
         p.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
         p.add_argument(
@@ -368,7 +492,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             action="append",
             default=[],
             metavar="KEY=VALUE",
-            help="override a BOBBY2 parameter, e.g. --set presence_threshold=0.4 (repeatable)",
+            help="override a tracker parameter, e.g. --set presence_threshold=0.4 (repeatable; Bobby2Params "
+            "fields for the pi runtime, tracker/paper/params.py's names for the paper's)",
         )
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
         extra(p)
@@ -395,26 +520,41 @@ def _own_settings(tracker: str, custom_model: bool) -> dict[str, Any]:
     return {k: v for k, v in variant_defaults(tracker).items() if k != "xi"}
 
 
-def run(args: argparse.Namespace) -> int:
+def _setup(args: argparse.Namespace) -> ExperimentSetup:
+    """The command line's ExperimentSetup; ExperimentError for an option the chosen tracker cannot take."""
+    common: dict[str, Any] = {
+        "threads": args.threads,
+        "xi": args.xi,
+        "max_frames": args.max_frames,
+        "progress": not args.no_progress,
+    }
+    if args.tracker in PAPER_NAMES:
+        if args.model:
+            raise ExperimentError(
+                f"--model is for the pi runtime ({', '.join(PI_NAMES)}); {args.tracker} runs SiamFC's nets "
+                "from ../shared/peers/siamfc (tune it with --set)"
+            )
+        return ExperimentSetup(model=None, name=args.tracker, overrides=parse_overrides(args.set, args.tracker), **common)
     from tracker.bobby2 import model_stem
 
+    stem = args.model if args.model else model_stem(args.tracker)
+    return ExperimentSetup(
+        model=stem,
+        name=args.tracker if not args.model else Path(args.model).name,
+        # the tracker's own run-time settings, except ξ: --xi sets it
+        overrides={**_own_settings(args.tracker, bool(args.model)), **parse_overrides(args.set, args.tracker)},
+        **common,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
     try:
+        setup = _setup(args)
         if args.dataset is None:
             args.dataset = default_dataset()
-        stem = args.model if args.model else model_stem(args.tracker)
         names = [s.strip() for s in args.sequences.split(",") if s.strip()] if args.sequences else _default_sequences(args.dataset)
         sequences = open_dataset(args.dataset, names)
-        setup = ExperimentSetup(
-            model=stem,
-            name=args.tracker if not args.model else Path(args.model).name,
-            threads=args.threads,
-            xi=args.xi,
-            max_frames=args.max_frames,
-            progress=not args.no_progress,
-            # the tracker's own run-time settings (bobby2-paper's presence bar), except ξ: --xi sets it
-            overrides={**_own_settings(args.tracker, bool(args.model)), **parse_overrides(args.set)},
-        )
-        setup.tracker()  # fail early on a missing or broken model
+        probe = setup.tracker()  # fail early on a missing or broken model (or a setting out of range)
         if args.experiment == "distractors":
             rows = run_distractors(setup, sequences, args.percents)
             table = distractor_table(rows)
@@ -424,19 +564,28 @@ def run(args: argparse.Namespace) -> int:
     except (DatasetError, TrackerUnavailable, TrackerError, ExperimentError) as exc:
         print(f"experiment {args.experiment}: {exc}", file=sys.stderr)
         return 2
+    config: dict[str, Any] = {"threads": args.threads, "xi": args.xi, "max_frames": args.max_frames, "set": setup.overrides}
+    if setup.paper:
+        model = f"{setup.name} ({probe.paper.backbone})"
+        # what the rows ran with (eta per row in dropping), so a row's label is checkable
+        config["paper_params"] = {k: v for k, v in dataclasses.asdict(probe.paper).items() if k != "siamfc"}
+    else:
+        model = str(setup.model)
     report = {
         "experiment": args.experiment,
-        "model": str(stem),
+        "tracker": args.tracker,
+        "model": model,
         "dataset": str(Path(args.dataset).resolve()),
         "sequences": [s.name for s in sequences],
-        "config": {"threads": args.threads, "xi": args.xi, "max_frames": args.max_frames, "set": setup.overrides},
+        "config": config,
         "rows": rows,
     }
     args.report.parent.mkdir(parents=True, exist_ok=True)
-    args.report.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    args.report.write_text(json.dumps(report, indent=2, default=str) + "\n", encoding="utf-8")
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(table + "\n", encoding="utf-8")
-    print(f"{args.experiment} on {', '.join(s.name for s in sequences)} (model {Path(stem).name}):")
+    label = model if setup.paper else Path(model).name
+    print(f"{args.experiment} on {', '.join(s.name for s in sequences)} (model {label}):")
     print(table)
     return 0

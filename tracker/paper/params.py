@@ -13,7 +13,7 @@ eta=None`` runs `siamfc`'s own localisation on the same net and gives its boxes 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -138,3 +138,54 @@ def from_overrides(base: PaperParams, overrides: Mapping[str, Any]) -> PaperPara
             continue  # Bobby2Params' "the model's β": here the default
         changes[target] = value
     return replace(base, **changes)
+
+
+#: PaperParams fields no ``--set`` reaches: the tracker's name picks the backbone, SiamFC's own
+#: hyper-parameters stay the peer's (the parts are measured against SiamFC itself), and the head file
+#: is a path (eval's ``--model`` names it).
+NOT_SETTABLE: tuple[str, ...] = ("backbone", "siamfc", "objectness")
+
+
+def settable_names(reserved: Iterable[str] = ()) -> dict[str, str]:
+    """``--set`` name -> PaperParams field: OVERRIDE_NAMES (Bobby2Params' vocabulary), then the fields'
+    own names, minus `reserved` (a name or field a command has a flag of its own for)."""
+    banned = set(reserved)
+    out = {k: v for k, v in OVERRIDE_NAMES.items() if k not in banned and v not in banned}
+    for f in fields(PaperParams):
+        if f.name not in NOT_SETTABLE and f.name not in banned and f.name not in out.values():
+            out[f.name] = f.name
+    return out
+
+
+def parse_overrides(items: Iterable[str], reserved: Iterable[str] = ("threads",)) -> dict[str, Any]:
+    """``key=value`` strings (a CLI's ``--set``) -> overrides for `from_overrides`, typed from the fields.
+
+    Keys are `settable_names(reserved)`; an unknown one is refused naming it and the known ones. The
+    values are not range-checked here (PaperParams does that when it is built).
+    """
+    known = settable_names(reserved)
+    types = {f.name: str(f.type) for f in fields(PaperParams)}  # strings: from __future__ import annotations
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if key not in known:
+            raise PaperParamsError(f"--set {key}: bobby2-paper has no such setting (it understands {', '.join(known)})")
+        if not sep:
+            raise PaperParamsError(f"--set {item!r}: expected {key}=VALUE")
+        kind = types[known[key]]
+        try:
+            if kind.startswith("bool"):
+                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError(text)
+                out[key] = text.lower() in ("true", "1", "yes")
+            elif "None" in kind and text.lower() in ("none", "off"):
+                out[key] = None
+            elif kind.startswith("int"):
+                out[key] = int(text)
+            else:
+                out[key] = float(text)
+        except ValueError as exc:
+            want = "true/false" if kind.startswith("bool") else ("an integer" if kind.startswith("int") else "a number")
+            raise PaperParamsError(f"--set {item!r}: {text!r} is not {want}") from exc
+    return out

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.base import Box, TrackerError, TrackResult, check_frame
-from tracker.crop import crop_square
+from tracker.base import Box, TrackerError, TrackResult, check_box, check_frame
+from tracker.crop import context_side, crop_square
 from tracker.paper.objectness import Look, ObjectnessHead, Reference, features, pick_scale, reference
 from tracker.paper.params import PaperParams
 from tracker.siamfc import SiamFCTracker, _nchw
@@ -55,6 +55,7 @@ class PaperTracker(SiamFCTracker):
         self._norms = np.zeros(params.beta, np.float64)
         self._filled = 0
         self._next_slot = 1
+        self._held: set[int] = set()  # slots refreshes skip (set_slot(..., hold=True)); empty in normal use
         self._since_refresh = 0
         self._frame = 0
         self._since_look = 0
@@ -100,6 +101,7 @@ class PaperTracker(SiamFCTracker):
         self._norms[:] = 0.0
         self._norms[0] = float(np.linalg.norm(k[0]))
         self._filled, self._next_slot, self._since_refresh = 1, 1, 0
+        self._held.clear()
         self._frame, self._since_look, self._velocity = 0, 0, (0.0, 0.0)
         self._last_result = TrackResult(box, 1.0, True)
         self.refreshes = 0
@@ -146,11 +148,89 @@ class PaperTracker(SiamFCTracker):
         self.last_timings["total"] = time.perf_counter() - t0
         return self._last_result
 
+    # --- the buffer from outside (tracker/experiments.py's distractor slots) -------------------------
+    @property
+    def active_slots(self) -> int:
+        """Exemplar slots the buffer has (β); slot 0 is the init exemplar, refreshes rotate through the rest."""
+        return self.paper.beta
+
+    @property
+    def filled_slots(self) -> int:
+        """Slots holding an exemplar (1 after init; grows with refreshes or `set_slot`); the fused map is their mean."""
+        return self._filled
+
+    def exemplar_kernel(self, frame: np.ndarray, box: Box) -> np.ndarray:
+        """The exemplar kernel [C, 6, 6] of `box` in `frame`, cropped as `init` crops the target's
+        (SiamFC's context, the init frame's padding colour once initialised)."""
+        check_frame(frame)
+        x, y, w, h = check_box(box, frame)
+        p = self.params
+        if self._kernels is None:
+            mean = frame.reshape(-1, 3).mean(axis=0)
+            pad = (float(mean[0]), float(mean[1]), float(mean[2]))
+        else:
+            pad = self._pad
+        z, _ = crop_square(frame, (x + w / 2.0, y + h / 2.0), context_side(w, h, p.context), p.exemplar_size, pad)
+        kernel: np.ndarray = np.asarray(self._exemplar.run(None, {"z": _nchw(z[None])})[0], np.float32)[0]
+        return kernel
+
+    def slot_kernel(self, index: int) -> np.ndarray:
+        """A copy of the kernel in slot `index` (zeros for a slot not filled yet)."""
+        kernels = self._require_kernels()
+        self._check_slot(index)
+        return kernels[index].copy()
+
+    def set_slot(self, index: int, kernel: np.ndarray, *, hold: bool = False) -> None:
+        """Put `kernel` into slot `index` (after `init`; slots fill without gaps, so `index` <= `filled_slots`).
+
+        `hold`: refreshes skip this slot from now on (until the next `init`), so the views they take
+        keep rotating through the other slots instead of landing in, and being lost to, a held one;
+        with every slot after 0 held nothing refreshes. Tracking itself is unchanged by this method
+        except through what the slot now holds.
+        """
+        kernels = self._require_kernels()
+        self._check_slot(index)
+        if index > self._filled:
+            raise TrackerError(f"{self.name}: slot {index} would leave a gap (slots 0..{self._filled - 1} are filled)")
+        k = np.asarray(kernel, np.float32)
+        if k.shape == (1, *kernels.shape[1:]):
+            k = k[0]
+        if k.shape != kernels.shape[1:]:
+            raise TrackerError(f"{self.name}: kernel shape {k.shape} does not fit the buffer's {kernels.shape[1:]}")
+        kernels[index] = k
+        self._norms[index] = float(np.linalg.norm(k))
+        self._filled = max(self._filled, index + 1)
+        if hold and index > 0:
+            self._held.add(index)
+            if self._next_slot in self._held:
+                self._next_slot = self._following(self._next_slot)
+
+    def _require_kernels(self) -> np.ndarray:
+        if self._kernels is None:
+            raise TrackerError(f"{self.name}: the buffer is empty before init()")
+        return self._kernels
+
+    def _check_slot(self, index: int) -> None:
+        if not 0 <= index < self.paper.beta:
+            raise TrackerError(f"{self.name}: slot {index} outside 0..{self.paper.beta - 1}")
+
+    def _following(self, slot: int) -> int:
+        """The rotating slot after `slot` (1..β-1, held ones skipped); `slot` itself when no other is free."""
+        beta = self.paper.beta
+        nxt = slot
+        for _ in range(beta - 1):
+            nxt = nxt + 1 if nxt + 1 < beta else 1
+            if nxt not in self._held:
+                return nxt
+        return slot
+
     # --- the paper's parts --------------------------------------------------------------------------
     def _refresh_due(self, score: float) -> bool:
         p = self.paper
         if p.beta < 2 or p.xi == 0 or self._since_refresh < p.xi:
             return False
+        if len(self._held) >= p.beta - 1:
+            return False  # every rotating slot is held (experiments): nowhere to put a view
         return not (p.verdict_on and score < p.refresh_threshold)
 
     def _refresh(self, frame: np.ndarray) -> None:
@@ -162,7 +242,7 @@ class PaperTracker(SiamFCTracker):
         self._kernels[slot] = k
         self._norms[slot] = float(np.linalg.norm(k))
         self._filled = max(self._filled, slot + 1)
-        self._next_slot = slot + 1 if slot + 1 < self.paper.beta else 1
+        self._next_slot = self._following(slot)
         self._since_refresh = 0
         self.refreshes += 1
 
