@@ -158,13 +158,17 @@ def test_paper_names_run_the_paper_tracker_not_the_box_head():
     assert experiments.exemplar_slots(t) is t
 
 
-def test_paper_dropping_drops_frames_at_eta_2_and_none_when_off(tmp_path):
-    data = _paper_data()
-    report = tmp_path / "drop.json"
-    args = parse(
-        ["dropping", "--dataset", str(data), "--sequences", PAPER_CLIP, "--tracker", PAPER, "--max-frames",
-         str(PAPER_FRAMES), "--etas", "off,2", "--report", str(report), "--no-progress"]
+def _paper_args(experiment: str, report: Path, *extra: str):
+    """The experiment's CLI arguments for the paper tracker on PAPER_CLIP's first PAPER_FRAMES frames."""
+    return parse(
+        [experiment, "--dataset", str(_paper_data()), "--sequences", PAPER_CLIP, "--tracker", PAPER, "--max-frames",
+         str(PAPER_FRAMES), *extra, "--report", str(report), "--no-progress"]
     )
+
+
+def test_paper_dropping_drops_frames_at_eta_2_and_none_when_off(tmp_path):
+    report = tmp_path / "drop.json"
+    args = _paper_args("dropping", report, "--etas", "off,2")
     assert experiments.run(args) == 0
     rep = json.loads(report.read_text())
     assert rep["tracker"] == PAPER and rep["model"] == f"{PAPER} (siamfc-fd30)"
@@ -207,12 +211,8 @@ def test_paper_distractors_sit_in_the_buffer_and_survive_refreshes():
 
 
 def test_paper_distractor_experiment_completes(tmp_path, capsys):
-    data = _paper_data()
     report = tmp_path / "dist.json"
-    args = parse(
-        ["distractors", "--dataset", str(data), "--sequences", PAPER_CLIP, "--tracker", PAPER, "--max-frames",
-         str(PAPER_FRAMES), "--percents", "50", "--report", str(report), "--no-progress"]
-    )
+    args = _paper_args("distractors", report, "--percents", "50")
     assert experiments.run(args) == 0
     (row,) = json.loads(report.read_text())["rows"]
     assert (row["distractor_pct"], row["distractor_slots"], row["beta"]) == (50, 2, 4)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from tracker.base import TrackerError
+from tracker.settings import typed_value
 
 
 class Bobby2ParamsError(TrackerError):
@@ -289,19 +290,5 @@ def parse_overrides(items: Iterable[str], reserved: tuple[str, ...] = ("model", 
         key = key.strip()
         if not sep or key not in known:
             raise Bobby2ParamsError(f"--set {item!r}: expected key=value with key one of {', '.join(known)}")
-        text = text.strip()
-        kind = str(known[key].type)  # annotations are strings here (from __future__ import annotations)
-        try:
-            if kind.startswith("bool"):
-                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                    raise ValueError(text)
-                out[key] = text.lower() in ("true", "1", "yes")
-            elif text.lower() in ("none", "off"):
-                out[key] = None
-            elif kind.startswith("int"):
-                out[key] = int(text)
-            else:
-                out[key] = float(text)
-        except ValueError as exc:
-            raise Bobby2ParamsError(f"--set {item!r}: {text!r} is not a number (or true/false for a switch)") from exc
+        out[key] = typed_value(item, text, str(known[key].type), Bobby2ParamsError)
     return out

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from tracker.base import TrackerError
+from tracker.settings import typed_value
 from tracker.siamfc import SIAMFC_WEIGHTS, SiamFCParams
 
 
@@ -173,19 +174,5 @@ def parse_overrides(items: Iterable[str], reserved: Iterable[str] = ("threads",)
             raise PaperParamsError(f"--set {key}: bobby2-paper has no such setting (it understands {', '.join(known)})")
         if not sep:
             raise PaperParamsError(f"--set {item!r}: expected {key}=VALUE")
-        kind = types[known[key]]
-        try:
-            if kind.startswith("bool"):
-                if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                    raise ValueError(text)
-                out[key] = text.lower() in ("true", "1", "yes")
-            elif "None" in kind and text.lower() in ("none", "off"):
-                out[key] = None
-            elif kind.startswith("int"):
-                out[key] = int(text)
-            else:
-                out[key] = float(text)
-        except ValueError as exc:
-            want = "true/false" if kind.startswith("bool") else ("an integer" if kind.startswith("int") else "a number")
-            raise PaperParamsError(f"--set {item!r}: {text!r} is not {want}") from exc
+        out[key] = typed_value(item, text, types[known[key]], PaperParamsError)
     return out
