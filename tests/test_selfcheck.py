@@ -87,6 +87,15 @@ def test_a_corrupted_int8_scale_is_caught_and_fp32_runs_instead(models: Path) ->
     assert "int8 is off on this CPU" in checked.notes[0] and "fp32 self-check ok" in checked.notes[1]
 
 
+def test_a_corrupted_int8_wide_graph_is_caught_by_name(models: Path) -> None:
+    """The wide-look graph is checked too (against the fp32 wide graph run here): the same damage
+    in it alone turns int8 off, and the reason names the wide graph."""
+    _scale(models.with_name("bobby2_pi-int8.wide.onnx"), "/bbox_pred/bbox_pred.0/Conv_output_0_scale", 0.25)
+    verdict = check_model(models.with_name("bobby2_pi-int8"))
+    assert not verdict.ok and "wide graph: box branch" in verdict.reason and verdict.loc > 0.5, verdict.reason
+    assert "wide graph" not in check_model(INT8).reason  # the shipped one passes
+
+
 def test_damaged_fp32_is_refused_and_a_missing_reference_too(models: Path) -> None:
     corrupt_fp32(models)
     checked = checked_tracker(AppConfig().with_value("tracker.model", str(models)))

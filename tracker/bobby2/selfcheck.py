@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from tracker.model_io import METADATA_KEY, ModelSpec, model_paths
+from tracker.model_io import METADATA_KEY, ModelSpec, model_paths, wide_path
 
 log = logging.getLogger(__name__)
 
@@ -118,10 +118,12 @@ def _chw(images: np.ndarray, size: int) -> np.ndarray:
     return np.ascontiguousarray(np.stack(out).transpose(0, 3, 1, 2), np.float32)
 
 
-def _run(stem: Path, z: np.ndarray, x: np.ndarray) -> tuple[ModelSpec, list[list[np.ndarray]]]:
+def _run(stem: Path, z: np.ndarray, x: np.ndarray, track_path: Path | None = None) -> tuple[ModelSpec, list[list[np.ndarray]]]:
     """(spec, [[obj, cls, loc] per search crop]): exemplar features of all z crops fill the buffer
-    (slot k = crop (i + k) mod K, all slots valid) for search crop i, as the runtime's buffer does."""
+    (slot k = crop (i + k) mod K, all slots valid) for search crop i, as the runtime's buffer does.
+    `track_path`: another track graph of the stem (its wide one) instead of ``<stem>.track.onnx``."""
     ex_path, tr_path = model_paths(stem)
+    tr_path = track_path or tr_path
     for p in (ex_path, tr_path):
         if not p.is_file():
             raise SelfCheckError(f"{p} is missing")
@@ -182,18 +184,35 @@ def check_model(stem: Path, crops: Path = CROPS_FILE) -> SelfCheck:
     spec, outs = _run(stem, z, x)
     if len(outs) != len(r_loc) or outs[0][2].shape != r_loc[0].shape:
         raise SelfCheckError(f"self-check reference {ref_path} does not fit {stem} (another model?); re-export it")
-    loc = max(abs(float(o[2].mean()) / max(float(r.mean()), 1e-9) - 1.0) for o, r in zip(outs, r_loc, strict=True))
-    cls = max(float(np.abs(o[1] - r).sum()) / max(float(np.abs(r).sum()), 1e-9) for o, r in zip(outs, r_cls, strict=True))
-    obj = max(float(np.abs(o[0] - r).max()) for o, r in zip(outs, r_obj, strict=True))
-    moved = any(int(np.argmax(o[1])) != int(np.argmax(r)) for o, r in zip(outs, r_cls, strict=True))
     tol = INT8_TOLERANCE if spec.quantized else FP32_TOLERANCE
+    loc, cls, obj, moved, bad = _judge(outs, [[o, c, lo] for o, c, lo in zip(r_obj, r_cls, r_loc, strict=True)], tol, "")
+    fp32_stem = reference_path(stem).with_name(reference_path(stem).name[: -len(REFERENCE_SUFFIX)])
+    if spec.quantized and wide_path(stem).is_file() and wide_path(fp32_stem).is_file():
+        # The int8 wide-look graph, against the fp32 wide graph run here on the same crops (resized to
+        # its search size): fp32 on this CPU is what the check above holds to 1e-3 of the export's.
+        _, w_int8 = _run(stem, z, x, wide_path(stem))
+        _, w_fp32 = _run(fp32_stem, z, x, wide_path(fp32_stem))
+        w = _judge(w_int8, w_fp32, tol, "wide graph: ")
+        loc, cls, obj, moved = max(loc, w[0]), max(cls, w[1]), max(obj, w[2]), moved or w[3]
+        bad += w[4]
+    return SelfCheck(str(stem), spec.quantized, not bad, "; ".join(bad) or "within tolerance", loc, cls, obj, moved)
+
+
+def _judge(
+    outs: list[list[np.ndarray]], refs: list[list[np.ndarray]], tol: Tolerance, what: str
+) -> tuple[float, float, float, bool, list[str]]:
+    """(loc, cls, obj, peak moved, what is out of tolerance) of [obj, cls, loc] outputs against references."""
+    loc = max(abs(float(o[2].mean()) / max(float(r[2].mean()), 1e-9) - 1.0) for o, r in zip(outs, refs, strict=True))
+    cls = max(float(np.abs(o[1] - r[1]).sum()) / max(float(np.abs(r[1]).sum()), 1e-9) for o, r in zip(outs, refs, strict=True))
+    obj = max(float(np.abs(o[0] - r[0]).max()) for o, r in zip(outs, refs, strict=True))
+    moved = any(int(np.argmax(o[1])) != int(np.argmax(r[1])) for o, r in zip(outs, refs, strict=True))
     bad = []
     if not loc <= tol.loc:
-        bad.append(f"box branch {loc * 100:.2f} % from fp32 (limit {tol.loc * 100:g} %)")
+        bad.append(f"{what}box branch {loc * 100:.2f} % from fp32 (limit {tol.loc * 100:g} %)")
     if not cls <= tol.cls:
-        bad.append(f"cls map {cls:.4f} from fp32 (limit {tol.cls:g})")
+        bad.append(f"{what}cls map {cls:.4f} from fp32 (limit {tol.cls:g})")
     if not obj <= tol.obj:
-        bad.append(f"objectness {obj:.4f} from fp32 (limit {tol.obj:g})")
+        bad.append(f"{what}objectness {obj:.4f} from fp32 (limit {tol.obj:g})")
     if moved and not tol.peak_may_move:
-        bad.append("cls peak moved")
-    return SelfCheck(str(stem), spec.quantized, not bad, "; ".join(bad) or "within tolerance", loc, cls, obj, moved)
+        bad.append(f"{what}cls peak moved")
+    return loc, cls, obj, moved, bad
