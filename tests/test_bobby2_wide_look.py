@@ -127,3 +127,12 @@ def test_the_robust_cache_keys_on_the_wide_graph(tmp_path: Path) -> None:
     data[-1] ^= 1  # one bit of the metadata string: another file
     wide_path(stem).write_bytes(bytes(data))
     assert tracker_fingerprint(spec, config) != before
+
+
+def test_the_cache_keys_on_the_runtime_source_not_the_self_check() -> None:
+    from tracker.robust.cache import _source_files
+    from tracker.robust.specs import parse_spec
+
+    names = {p.name for p in _source_files(parse_spec("bobby2"))}
+    assert {"runtime.py", "colour.py", "buffer.py", "postprocess.py", "params.py", "evaluation.py", "crop.py"} <= names
+    assert "selfcheck.py" not in names  # it judges graphs before a flight; an edit there changes no box

@@ -102,7 +102,9 @@ def _source_files(spec: TrackerSpec) -> list[Path]:
 
     loop = [_TRACKER_DIR / "evaluation.py"]
     if spec.name in registry.BOBBY2_NAMES:
-        return [*loop, _TRACKER_DIR / "model_io.py", _TRACKER_DIR / "crop.py", *sorted((_TRACKER_DIR / "bobby2").glob("*.py"))]
+        # selfcheck.py judges the graphs before a flight and never touches a box: left out.
+        runtime = sorted(p for p in (_TRACKER_DIR / "bobby2").glob("*.py") if p.name != "selfcheck.py")
+        return [*loop, _TRACKER_DIR / "model_io.py", _TRACKER_DIR / "crop.py", *runtime]
     if spec.name in getattr(registry, "PAPER_NAMES", ()):
         return [*loop, _TRACKER_DIR / "siamfc.py", *sorted((_TRACKER_DIR / "paper").glob("*.py"))]
     if spec.name in registry.SIAMFC_PEERS:
