@@ -492,8 +492,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             action="append",
             default=[],
             metavar="KEY=VALUE",
-            help="override a tracker parameter, e.g. --set presence_threshold=0.4 (repeatable; Bobby2Params "
-            "fields for the pi runtime, tracker/paper/params.py's names for the paper's)",
+            help="override a tracker setting, e.g. --set presence_threshold=0.4 (repeatable; the names "
+            "`tu3-follow eval --set` takes for bobby2, or beta_max, anchor_slots, presence_threshold, "
+            "refresh_obj_threshold, hold_when_absent for bobby2-paper(-fd30))",
         )
         p.add_argument("--no-progress", action="store_true", help="no progress bars")
         extra(p)
