@@ -6,7 +6,10 @@ post-processing. The exemplar graph runs only at init and when the buffer is ref
 tracked frames, confident frames only). Dropped frames (every η-th, or adaptively after a frame that
 overran its time budget) run nothing and return the constant-velocity prediction.
 
-When objectness falls below the presence threshold the target is reported absent (box = last belief).
+When objectness falls below the presence threshold while the target is tracked, the same frame is
+looked at once more through the wide graph (`WideLook`: the track graph at a larger crop, same weights),
+and only if that finds nothing with the target's colours is the target reported absent (box = last
+belief).
 After `redetect_patience` lost frames the search crop widens by `redetect_growth` per lost frame, up
 to the square that covers the whole frame, or, when the target would shrink below
 `redetect_min_target_px` in such a crop, up to that size and then scanning the frame one window
