@@ -38,6 +38,8 @@ import numpy as np
 
 from tracker.base import Box, TrackerError, TrackerUnavailable, TrackResult
 from tracker.datasets import DatasetError, Sequence, default_dataset, open_dataset
+from tracker.registry import BOBBY2_NAMES as PI_NAMES
+from tracker.registry import PAPER_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -228,8 +230,6 @@ class TimedTracker:
 
 # ----------------------------------------------------------------------------------- experiments
 #: --tracker names: the pi runtime's (a model stem, Bobby2Params) and the paper's on SiamFC (tracker/paper/)
-PI_NAMES = ("bobby2", "bobby2-int8")
-PAPER_NAMES = ("bobby2-paper", "bobby2-paper-fd30")
 TRACKER_CHOICES = (*PI_NAMES, *PAPER_NAMES)
 #: settings with flags of their own (--model, --threads, --xi; --etas for dropping), never --set
 RESERVED = ("model", "threads", "xi", "eta")
