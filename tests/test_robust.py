@@ -185,12 +185,30 @@ def test_robust_eval_command_prints_tables_and_writes_report_and_plot(
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "AO per video" in out and "minus null" in out and "runs: 12 due, 0 from cache" in out
+    assert "present frames called absent (1 - TPR)" in out
     data = json.loads(report.read_text())
+    # null says "absent" on every frame with the init box held: lost + unsure is all of 1 - TPR
+    null = data["trackers"]["null"]
+    assert null["gone_lost"] + null["gone_unsure"] == pytest.approx(1.0 - null["TPR"])
     assert data["comparisons"]["kcf"]["AO"]["low"] <= data["comparisons"]["kcf"]["AO"]["high"]
     assert set(data["trackers"]["kcf"]["videos"]) == {"a", "b"}
     assert (tmp_path / "out" / "robust.runs.png").stat().st_size > 10_000
     assert main(argv) == 0
     assert "runs: 12 due, 12 from cache, 0 computed" in capsys.readouterr().out
+
+
+def test_gone_while_there_splits_one_minus_tpr_by_where_the_box_was() -> None:
+    from tracker.robust.report import gone_while_there
+
+    fs = metrics.FrameScores(
+        ious=np.array([0.8, 0.0, 0.3, 0.0, 0.6]),
+        errors=np.zeros(5),
+        said_present_on_present=np.array([True, False, False, True, True]),
+        said_present_on_absent=np.zeros(0, bool),
+    )
+    lost, unsure = gone_while_there([fs])
+    assert (lost, unsure) == (pytest.approx(1 / 5), pytest.approx(1 / 5))  # frame 2 off the target, frame 3 on it
+    assert all(np.isnan(v) for v in gone_while_there([]))
 
 
 @pytest.mark.parametrize(

@@ -61,6 +61,10 @@ class TrackerResult:
     curve: np.ndarray
     curve_low: np.ndarray
     curve_high: np.ndarray
+    gone_lost: float = math.nan
+    """Share of present frames called absent with the box off the target (IoU 0): the tracking lost it."""
+    gone_unsure: float = math.nan
+    """Share of present frames called absent with the box on the target (IoU > 0): the verdict doubted it."""
 
     @property
     def mean_spread(self) -> float:
@@ -113,6 +117,7 @@ class RobustReport:
                 "pooled": "every frame of every run, GOT-10k style (init frame and absent frames out of overlap)",
                 "spread": "per video max - min AO over its runs; mean_spread = its mean over videos",
                 "curve_band": "min and max at each IoU threshold of the per-variant pooled curves",
+                "gone": "gone_lost / gone_unsure: shares of present frames called absent with IoU 0 / IoU > 0",
             },
             "trackers": {t.label: _tracker_dict(t) for t in self.trackers},
             "skipped": dict(self.skipped),
@@ -131,6 +136,8 @@ def _tracker_dict(t: TrackerResult) -> dict[str, Any]:
         "ms_p90": t.ms_p90,
         "runs": len(t.runs),
         "mean_spread": t.mean_spread,
+        "gone_lost": t.gone_lost,
+        "gone_unsure": t.gone_unsure,
         "curve": t.curve.tolist(),
         "curve_low": t.curve_low.tolist(),
         "curve_high": t.curve_high.tolist(),
@@ -189,6 +196,7 @@ def summarize_tracker(
     curve = metrics.pooled_curve([fs for _, fs, _ in runs])
     low = np.nanmin(curves, axis=0) if len(curves) else curve
     high = np.nanmax(curves, axis=0) if len(curves) else curve
+    lost, unsure = gone_while_there([fs for _, fs, _ in runs])
     return TrackerResult(
         label,
         pooled,
@@ -199,7 +207,34 @@ def summarize_tracker(
         curve,
         low,
         high,
+        lost,
+        unsure,
     )
+
+
+def gone_while_there(scores: Sequence[metrics.FrameScores]) -> tuple[float, float]:
+    """(lost, unsure): the shares of all present frames that were called absent with the box off the
+    target (IoU 0) and on it (IoU > 0). Which one dominates says whether TPR is lost to the tracking
+    (the window left the target: issue 26 found 2,994 of 3,463 such frames on dev) or to the verdict."""
+    ious = np.concatenate([fs.ious for fs in scores]) if scores else np.zeros(0)
+    said = np.concatenate([fs.said_present_on_present for fs in scores]).astype(bool) if scores else np.zeros(0, bool)
+    if ious.size == 0:
+        return math.nan, math.nan
+    gone = ~said
+    return float(np.mean(gone & ~(ious > 0))), float(np.mean(gone & (ious > 0)))
+
+
+def format_gone(report: RobustReport) -> str:
+    """Where TPR goes: present frames called absent, split by whether the box was still on the target."""
+    if not report.trackers:
+        return ""
+    width = max(14, *(len(t.label) + 2 for t in report.trackers))
+    lines = [
+        "present frames called absent (1 - TPR): box off the target (lost) / still on it (unsure)",
+        f"{'tracker':<{width}}{'lost':>8}{'unsure':>8}",
+    ]
+    lines += [f"{t.label:<{width}}{_f(t.gone_lost):>8}{_f(t.gone_unsure):>8}" for t in report.trackers]
+    return "\n".join(lines)
 
 
 def _f(value: float | None, spec: str = ".3f") -> str:
@@ -272,6 +307,7 @@ def format_report(report: RobustReport) -> str:
         "AO per video: mean [min, max] over its runs",
         format_videos(report),
     ]
+    parts += ["", format_gone(report)]
     if report.comparisons:
         parts += ["", format_comparisons(report)]
     if report.not_applicable:
