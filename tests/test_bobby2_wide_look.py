@@ -136,3 +136,22 @@ def test_the_cache_keys_on_the_runtime_source_not_the_self_check() -> None:
     names = {p.name for p in _source_files(parse_spec("bobby2"))}
     assert {"runtime.py", "colour.py", "buffer.py", "postprocess.py", "params.py", "evaluation.py", "crop.py"} <= names
     assert "selfcheck.py" not in names  # it judges graphs before a flight; an edit there changes no box
+
+
+def test_the_frame_after_a_wide_look_is_never_dropped() -> None:
+    """With frame dropping on (η = 2, the paper's), a target found only through the wide look has just
+    jumped: dead reckoning on its old velocity would throw it away again, so the next frame is tracked."""
+    seq = load_got10k_sequence(shared_path("data", "sot_extra", "otb_Surfer"))
+    tracker = Bobby2Tracker(Bobby2Params(model=model_stem("bobby2"), eta=2))
+    x, y, w, h = (float(v) for v in seq.boxes[0])
+    tracker.init(seq.read_frame(0), (x, y, w, h))
+    wide_frames, dropped_after_wide = 0, 0
+    after_wide = False
+    for i in range(1, 60):
+        tracker.update(seq.read_frame(i))
+        dropped = tracker.last_timings.get("dropped", 0.0) == 1.0
+        dropped_after_wide += int(after_wide and dropped)
+        after_wide = not dropped and tracker._looked_wide
+        wide_frames += int(after_wide)
+    assert wide_frames > 0, "no wide look on these frames: the test shows nothing"
+    assert dropped_after_wide == 0

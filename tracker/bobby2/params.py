@@ -129,7 +129,9 @@ class Bobby2Params:
     +0.011 [+0.001, +0.025], TPR +0.016 [+0.004, +0.035], TNR -0.006, wrong -0.002 [-0.018, +0.015].
     Also on every lost frame up to the patience: AO +0.014, TPR +0.027, TNR -0.23 (votlt_yamaha's
     absence: the wider window found other things); without the colour check AO +0.017, TNR -0.33.
-    Costs a 255-px run (1.4x a normal one) on those frames only, about 1 % of tracked frames."""
+    Costs a 255-px run (1.4x a normal one) on those frames only, about 1 % of tracked frames. With
+    frame dropping on (η, `drop_budget_ms`), the frame after a wide-look detection is never dropped:
+    the target has just jumped and its last velocity says little."""
 
     # --- colour: a second opinion independent of the network (tracker/bobby2/colour.py) ---
     colour_gate: bool = True

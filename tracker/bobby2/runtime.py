@@ -395,6 +395,7 @@ class Bobby2Tracker:
         self._look_side = 0.0  # side of the next close look at a candidate (0: the normal window)
         self._drops_in_row = 0
         self._refreshed = False
+        self._looked_wide = False  # the last tracked frame found the target only through the wide look
         self._last_track_seconds = 0.0
         self._score = 1.0
         self._present = True
@@ -483,6 +484,8 @@ class Bobby2Tracker:
         p = self.params
         if self._lost > 0 or self._drops_in_row >= p.max_consecutive_drops:
             return False  # a lost target needs the network; so does a drifting prediction
+        if self._looked_wide:
+            return False  # the target just jumped: its last velocity says little, the network must look
         eta = p.drop_interval
         if eta and self._frame % eta == 0:
             return True
@@ -590,9 +593,11 @@ class Bobby2Tracker:
         if relocking and p.relock_threshold is not None:
             threshold = max(threshold, p.relock_threshold)
         detected = obj >= threshold
+        self._looked_wide = False
         if not detected and not relocking and self.wide is not None:
             detected, obj, prop, scale, X, side = self._wide_look(frame, center, side, threshold, obj, prop, scale, X)
             self.search_side = side
+            self._looked_wide = detected
         present = detected
         shown: Box | None = None  # a candidate being confirmed is shown (still absent) instead of the belief
         if detected and relocking:
