@@ -21,6 +21,7 @@ from typing import Any
 
 from app.config import AppConfig
 from app.configured_tracker import build_configured_tracker
+from tracker.model_io import fp32_stem
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +67,7 @@ def checked_tracker(config: AppConfig) -> CheckedTracker:
     notes = [line]
     stem = _stem(tracker)
     if not ok and stem is not None and stem.name.endswith("-int8"):
-        fp32 = stem.with_name(stem.name[: -len("-int8")])
+        fp32 = fp32_stem(stem)
         note = f"int8 is off on this CPU ({line}); running the fp32 graphs {fp32.name} instead"
         log.warning("%s", note)
         notes = [note]

@@ -57,6 +57,11 @@ def model_paths(stem: Path) -> tuple[Path, Path]:
     return stem.with_name(stem.name + ".exemplar.onnx"), stem.with_name(stem.name + ".track.onnx")
 
 
+def fp32_stem(stem: Path) -> Path:
+    """The fp32 stem of an export given its fp32 or ``-int8`` stem (tracker/models/bobby2_pi for both)."""
+    return stem.with_name(stem.name[: -len("-int8")]) if stem.name.endswith("-int8") else stem
+
+
 def wide_path(stem: Path) -> Path:
     """The optional wide-look track graph of a model stem: the same track graph at a larger search
     crop (``<stem>.wide.onnx``, made by ``python -m tracker.training.resize --wide``)."""

@@ -603,9 +603,7 @@ class Bobby2Tracker:
         if detected and relocking:
             # The candidate is judged at the belief's size: a widened window's box size is coarse,
             # and the target does not change size while unseen any more than the belief does.
-            cx, cy = (center[0] + (prop.cx - X / 2.0) / scale, center[1] + (prop.cy - X / 2.0) / scale)
-            w, h = self._size
-            cand = (cx - w / 2.0, cy - h / 2.0, w, h)
+            cx, cy, cand = self._at_belief_size(center, prop, X, scale)
             coarse = widened or side > _COARSE * normal_side
             # A close look (not a coarse sighting, whose position is rough) must hold the target's colours.
             if p.colour_gate and not coarse and not self.colour.check(frame, cand).passed:
@@ -675,12 +673,21 @@ class Bobby2Tracker:
         if w_obj < threshold:
             return False, obj, prop, scale, X, side
         Xw = self.wide.spec.search_size
-        cx, cy = center[0] + (w_prop.cx - Xw / 2.0) / w_scale, center[1] + (w_prop.cy - Xw / 2.0) / w_scale
-        w, h = self._size
-        if self.params.colour_gate and not self.colour.check(frame, (cx - w / 2.0, cy - h / 2.0, w, h)).passed:
+        if self.params.colour_gate and not self.colour.check(frame, self._at_belief_size(center, w_prop, Xw, w_scale)[2]).passed:
             log.debug("%s: frame %d wide look found colours of the surround, not the target", self.name, self._frame)
             return False, obj, prop, scale, X, side
         return True, w_obj, w_prop, w_scale, Xw, side * self.wide.ratio
+
+    def _at_belief_size(
+        self, center: tuple[float, float], prop: Proposal, crop_size: int, scale: float
+    ) -> tuple[float, float, Box]:
+        """(cx, cy, box): the proposal's centre in frame pixels (a crop of `crop_size` px at `scale`
+        around `center`) and the box there at the belief's size, what the colour model and the re-lock
+        gate judge (a widened window's box size is coarse)."""
+        cx = center[0] + (prop.cx - crop_size / 2.0) / scale
+        cy = center[1] + (prop.cy - crop_size / 2.0) / scale
+        w, h = self._size
+        return cx, cy, (cx - w / 2.0, cy - h / 2.0, w, h)
 
     def _similarity(self, zf: np.ndarray) -> float:
         """How much a candidate looks like the target: its best cosine over the buffered exemplars

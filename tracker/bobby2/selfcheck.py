@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from tracker.model_io import METADATA_KEY, ModelSpec, model_paths, wide_path
+from tracker.model_io import METADATA_KEY, ModelSpec, fp32_stem, model_paths, wide_path
 
 log = logging.getLogger(__name__)
 
@@ -92,8 +92,8 @@ class SelfCheck:
 
 def reference_path(stem: Path) -> Path:
     """``<fp32 stem>.selfcheck.npz`` for the fp32 or ``-int8`` stem of an export."""
-    name = stem.name[: -len("-int8")] if stem.name.endswith("-int8") else stem.name
-    return stem.with_name(name + REFERENCE_SUFFIX)
+    fp32 = fp32_stem(stem)
+    return fp32.with_name(fp32.name + REFERENCE_SUFFIX)
 
 
 def _session(path: Path) -> ort.InferenceSession:
@@ -186,12 +186,12 @@ def check_model(stem: Path, crops: Path = CROPS_FILE) -> SelfCheck:
         raise SelfCheckError(f"self-check reference {ref_path} does not fit {stem} (another model?); re-export it")
     tol = INT8_TOLERANCE if spec.quantized else FP32_TOLERANCE
     loc, cls, obj, moved, bad = _judge(outs, [[o, c, lo] for o, c, lo in zip(r_obj, r_cls, r_loc, strict=True)], tol, "")
-    fp32_stem = reference_path(stem).with_name(reference_path(stem).name[: -len(REFERENCE_SUFFIX)])
-    if spec.quantized and wide_path(stem).is_file() and wide_path(fp32_stem).is_file():
+    fp32 = fp32_stem(stem)
+    if spec.quantized and wide_path(stem).is_file() and wide_path(fp32).is_file():
         # The int8 wide-look graph, against the fp32 wide graph run here on the same crops (resized to
         # its search size): fp32 on this CPU is what the check above holds to 1e-3 of the export's.
         _, w_int8 = _run(stem, z, x, wide_path(stem))
-        _, w_fp32 = _run(fp32_stem, z, x, wide_path(fp32_stem))
+        _, w_fp32 = _run(fp32, z, x, wide_path(fp32))
         w = _judge(w_int8, w_fp32, tol, "wide graph: ")
         loc, cls, obj, moved = max(loc, w[0]), max(cls, w[1]), max(obj, w[2]), moved or w[3]
         bad += w[4]
