@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from tracker.base import TrackerError
@@ -155,6 +156,17 @@ class MapDecoder:
             peak=peak,
             lr=lr,
         )
+
+
+    def local_maxima(self, floor: float, limit: int = 5) -> list[tuple[float, float, float]]:
+        """After `decode`: the last map's candidates, best first (the chosen location first). A candidate
+        is a local maximum (3x3) of the penalised, windowed score whose raw score reaches `floor`;
+        each is (cx, cy, raw score) in search-crop pixels."""
+        ps = self._pscore.astype(np.float32)
+        peaks = np.argwhere((ps >= cv2.dilate(ps, np.ones((3, 3), np.uint8))) & (self._score >= floor))
+        order = sorted(peaks.tolist(), key=lambda ij: -float(ps[ij[0], ij[1]]))[:limit]
+        c = self._corners
+        return [((c[0, i, j] + c[2, i, j]) / 2.0, (c[1, i, j] + c[3, i, j]) / 2.0, float(self._score[i, j])) for i, j in order]
 
 
 def decode_box(box: np.ndarray) -> Proposal:

@@ -401,6 +401,7 @@ class Bobby2Tracker:
         self._present = True
         self.search_side = 0.0
         self.search_center = center
+        self._last_map: tuple[MapDecoder, tuple[float, float], float, int] | None = None
 
     @property
     def lost_frames(self) -> int:
@@ -582,11 +583,14 @@ class Bobby2Tracker:
             obj = 0.0
         obj = min(max(obj, 0.0), 1.0)
         relocking = self._lost > 0
+        self._last_map = None
         widened = relocking and self._lost > p.redetect_patience and not confirming  # window off the last position
         if self._decoder is not None and self._redetect_decoder is not None:
             # In a widened window the target can be anywhere: no cosine window pulling to the centre.
             decoder = self._redetect_decoder if widened else self._decoder
             prop = decoder.decode(outs[1], outs[2], self._size[0] * scale, self._size[1] * scale)
+            if not relocking:
+                self._last_map = (decoder, center, scale, X)
         else:
             prop = decode_box(outs[1])
         threshold = p.presence_threshold
@@ -688,6 +692,21 @@ class Bobby2Tracker:
         cy = center[1] + (prop.cy - crop_size / 2.0) / scale
         w, h = self._size
         return cx, cy, (cx - w / 2.0, cy - h / 2.0, w, h)
+
+    def map_candidates(self, floor: float = 0.3, limit: int = 5) -> list[tuple[Box, float]]:
+        """The last tracked frame's score-map candidates as (frame box at the belief's size, raw score),
+        best first, the chosen one first: local maxima of the map with a raw score of at least `floor`.
+        Empty unless that frame was tracked in the normal window while locked. What tracker/candidates.py
+        measures: how often the map holds another candidate, and whether the target was one of them."""
+        if self._last_map is None:
+            return []
+        decoder, center, scale, X = self._last_map
+        w, h = self._size
+        out: list[tuple[Box, float]] = []
+        for px, py, raw in decoder.local_maxima(floor, limit):
+            cx, cy = center[0] + (px - X / 2.0) / scale, center[1] + (py - X / 2.0) / scale
+            out.append(((cx - w / 2.0, cy - h / 2.0, w, h), raw))
+        return out
 
     def _similarity(self, zf: np.ndarray) -> float:
         """How much a candidate looks like the target: its best cosine over the buffered exemplars
