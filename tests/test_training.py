@@ -322,6 +322,50 @@ def test_round_builder_plans_positives_negatives_and_buffers() -> None:
     np.testing.assert_array_equal(both.batch(torch.tensor([30]))[1].numpy(), rnd.batch(torch.tensor([6]))[1].numpy())
 
 
+def test_look_alikes_are_pasted_beside_the_target_and_change_only_their_patch() -> None:
+    """SampleConfig.paste_prob: another clip's target pasted into the scene crop, beside the target in a
+    positive (0.6-1.6 sizes from its centre, about its size), the label untouched."""
+    seqs = _tiny_synthetic(4)
+    builder = RoundBuilder(seqs, [], lambda b: b, SampleConfig(paste_prob=1.0, background_pool=8))  # type: ignore[arg-type]
+    scenes, _, _, boxes, present = builder.plan(60, seed=4)
+    assert all(c.paste is not None for c in scenes)
+    assert all(c.paste[0] != c.seq for c in scenes if present[c.key])  # type: ignore[index]  # another clip's target
+    assert builder.plan(60, seed=4)[0] == scenes  # a seed fixes the pastes too
+    for c in scenes:
+        assert c.paste is not None
+        _, _, px, py, pw, ph = c.paste
+        assert pw / 2 <= px <= c.size - pw / 2 and ph / 2 <= py <= c.size - ph / 2  # inside the crop
+        if present[c.key]:
+            x1, y1, x2, y2 = boxes[c.key]
+            side = max(x2 - x1, y2 - y1)
+            dist = np.hypot(px - (x1 + x2) / 2, py - (y1 + y2) / 2)
+            assert dist <= 1.6 * side + 1e-3  # beside the target (clipping into the crop only pulls it in)
+            assert 0.7 <= pw / (x2 - x1) <= 1.3
+    colours = builder._colours(4)
+    c = scenes[0]
+    frame = builder._jitter(seqs[c.seq].read_frame(c.frame), colours[c.seq])
+    plain, _ = crop_square(frame, (c.cx, c.cy), c.side, c.size)
+    pasted = plain.copy()
+    builder._paste(pasted, c.paste, colours)  # type: ignore[arg-type]
+    _, _, px, py, pw, ph = c.paste  # type: ignore[misc]
+    changed = np.argwhere((pasted != plain).any(axis=2))
+    assert changed.size > 0
+    assert changed[:, 1].min() >= int(round(px - pw / 2)) and changed[:, 1].max() < int(round(px + pw / 2)) + 1
+    assert changed[:, 0].min() >= int(round(py - ph / 2)) and changed[:, 0].max() < int(round(py + ph / 2)) + 1
+    none = RoundBuilder(seqs, [], lambda b: b, SampleConfig(background_pool=8))  # type: ignore[arg-type]
+    assert all(c.paste is None for c in none.plan(60, seed=4)[0])  # off by default
+
+
+def test_head_parts_cls_trains_the_class_tower_only() -> None:
+    model = Bobby2Pi()
+    names = {id(p): n for n, p in model.head.named_parameters()}
+    groups = model.trainable_groups(0.1, "cls")
+    head = [names[id(p)] for p in groups[1]["params"]]  # type: ignore[attr-defined]
+    assert head and all(n.startswith(("cls_pw_tower", "cls_pred")) for n in head)
+    assert len(model.trainable_groups(0.1)[1]["params"]) == len(list(model.head.parameters()))  # type: ignore[arg-type]
+    assert len(model.trainable_groups(0.0, "cls")) == 1  # frozen: no head group at all
+
+
 def test_scene_windows_are_the_features_and_boxes_of_shifted_crops() -> None:
     """Paper config: a window of a big scene crop's SiamFC features is exactly the features of the
     127 crop at that shift (no padding, stride 8), and its box label is the target in that crop."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -41,6 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-max-frames", type=int, default=None, help="cap frames per validation video")
     parser.add_argument("--validate-minutes", type=float, default=None, help="minutes between validations")
     parser.add_argument("--head-lr-scale", type=float, default=None, help="pi: NanoTrack head lr / lr (0 = frozen)")
+    parser.add_argument("--head-parts", choices=("all", "cls"), default=None,
+                        help="pi: which part of NanoTrack's head --head-lr-scale trains: all, or cls (the box tower stays frozen)")
+    parser.add_argument("--paste-prob", type=float, default=None,
+                        help="pi: share of scene crops with another clip's target pasted in as a look-alike, 0..1 (default 0)")
     parser.add_argument("--search-size", type=int, default=None, help="pi: scene crop side in pixels (default 255)")
     parser.add_argument(
         "--fusion", choices=("attention", "shared", "mean"), default=None, help="pi: buffer fusion (default attention)"
@@ -71,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         ("val_max_frames", "val_max_frames"),
         ("validate_minutes", "validate_minutes"),
         ("head_lr_scale", "head_lr_scale"),
+        ("head_parts", "head_parts"),
         ("lr", "lr"),
         ("lr_schedule", "lr_schedule"),
     ):
@@ -87,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = TrainConfig.for_variant(args.config, **overrides)
         cfg = cfg.with_model(search_size=args.search_size, fusion=args.fusion)
+        if args.paste_prob is not None:
+            if not 0.0 <= args.paste_prob <= 1.0:
+                raise TrainingError(f"--paste-prob must be within 0..1, got {args.paste_prob}")
+            cfg = dataclasses.replace(cfg, samples=dataclasses.replace(cfg.samples, paste_prob=args.paste_prob))
         result = train(cfg, data, args.extra, args.out, init=args.init, resume=args.resume, progress=not args.no_progress)
     except TrainingError as exc:
         log.error("%s", exc)

@@ -12,6 +12,7 @@ batches; exemplar features are stored once in a bank and samples refer to them b
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections import defaultdict
@@ -70,6 +71,11 @@ class SampleConfig:
     gray_prob: float = 0.05
     background_pool: int = 512  # background patches per round, shared by the distractor slots
     exemplar_snap: int = 3  # exemplar frames rounded down to multiples of this (fewer crops per round)
+    # Look-alikes (DaSiamRPN's semantic negatives, made by pasting): this share of the scene crops
+    # (pi config) gets another clip's target pasted in, at the target's size in the crop (x 0.8-1.25),
+    # 0.6-1.6 target sizes from the target in a positive crop, anywhere in a negative one. Labels are
+    # unchanged: only the exemplar's own target is positive, so the class tower must learn identity.
+    paste_prob: float = 0.0
     # Scene windows (paper config, SiamFC's AlexNet: no padding, stride 8, so a feature window of a larger
     # crop is exactly the features of a smaller crop inside it). scene_windows > 1: each positive frame is
     # cut once as a (search_size + 2 * window_margin * window_stride)-px crop and yields that many positive
@@ -233,6 +239,7 @@ class _Crop:
     key: int  # output slot: scene index (search crops) or bank index (exemplar crops)
     scene: bool = False  # a search crop (the paper config cuts both kinds at the same size)
     windows: tuple[tuple[int, int, int], ...] = ()  # big scene crop: (sample, column, row) feature windows
+    paste: tuple[int, int, float, float, float, float] | None = None  # look-alike: seq, frame, cx, cy, w, h (crop px)
 
 
 class RoundBuilder:
@@ -365,9 +372,34 @@ class RoundBuilder:
                 scenes.append(_Crop(s, t, center[0], center[1], s_x, X, i, scene=True))
             else:
                 scenes.append(self._negative_crop(rng, s, t, ref, s_x, i))
+            if cfg.paste_prob > 0 and rng.random() < cfg.paste_prob:
+                scenes[-1] = self._with_look_alike(rng, scenes[-1], s, boxes[i] if present[i] else None)
             fill_slots(i, s, t, int(rng.integers(1, cfg.xi + 1)), side_ref)
             i += 1
         return scenes, bank, slots, boxes, present
+
+    def _with_look_alike(self, rng: np.random.Generator, crop: _Crop, s: int, box: np.ndarray | None) -> _Crop:
+        """`crop` with another clip's target to paste in (see SampleConfig.paste_prob); unchanged when
+        no other clip has a present frame."""
+        others = [k for k in range(len(self.sequences)) if k != s and self._present[k].size]
+        if not others:
+            return crop
+        s2 = int(others[int(rng.integers(0, len(others)))])
+        f2 = int(rng.choice(self._present[s2]))
+        X = float(crop.size)
+        if box is not None:  # beside the target, at its size
+            x1, y1, x2, y2 = (float(v) for v in box)
+            w, h = (x2 - x1) * math.exp(rng.uniform(-0.22, 0.22)), (y2 - y1) * math.exp(rng.uniform(-0.22, 0.22))
+            angle, dist = rng.uniform(0, 2 * math.pi), rng.uniform(0.6, 1.6) * max(x2 - x1, y2 - y1)
+            cx, cy = (x1 + x2) / 2 + dist * math.cos(angle), (y1 + y2) / 2 + dist * math.sin(angle)
+        else:  # anywhere, at the size an exemplar's target has in a scene crop
+            side = X * self.cfg.exemplar_size / self.cfg.search_size / 2.0
+            bw, bh = (float(v) for v in self.sequences[s2].boxes[f2][2:])
+            k = side / max(math.sqrt(bw * bh), 1.0)
+            w, h = bw * k, bh * k
+            cx, cy = rng.uniform(0.2 * X, 0.8 * X), rng.uniform(0.2 * X, 0.8 * X)
+        cx, cy = min(max(cx, w / 2), X - w / 2), min(max(cy, h / 2), X - h / 2)
+        return dataclasses.replace(crop, paste=(s2, f2, cx, cy, max(w, 2.0), max(h, 2.0)))
 
     def _plan_frame(
         self,
@@ -521,6 +553,8 @@ class RoundBuilder:
             pad = tuple(float(v) for v in cv2.mean(frame)[:3])
             for c in by_frame[(s, f)]:
                 crop, _ = crop_square(frame, (c.cx, c.cy), c.side, c.size, pad_color=pad)  # type: ignore[arg-type]
+                if c.paste is not None:
+                    self._paste(crop, c.paste, colours)
                 kind = (c.scene, c.size)
                 pending[kind].append((c, crop))
                 if len(pending[kind]) >= (self.batch_size if c.size <= self.cfg.search_size else max(self.batch_size // 4, 1)):
@@ -530,6 +564,33 @@ class RoundBuilder:
         if xf is None or zf is None:
             raise TrainingError("round produced no crops")
         return FeatureRound(xf, torch.from_numpy(slots), zf, torch.from_numpy(boxes), torch.from_numpy(present))
+
+    def _paste(self, crop: np.ndarray, paste: tuple[int, int, float, float, float, float],
+               colours: list[tuple[np.ndarray, np.ndarray, bool]]) -> None:
+        """Paste another clip's target (its ground-truth box, resized) into `crop` in place."""
+        s2, f2, cx, cy, w, h = paste
+        other = self._jitter(self.sequences[s2].read_frame(f2), colours[s2])
+        bx, by, bw, bh = (float(v) for v in self.sequences[s2].boxes[f2])
+        H, W = other.shape[:2]
+        x1, y1 = max(int(round(bx)), 0), max(int(round(by)), 0)
+        x2, y2 = min(int(round(bx + bw)), W), min(int(round(by + bh)), H)
+        pw, ph = int(round(w)), int(round(h))
+        X = crop.shape[0]
+        px, py = int(round(cx - pw / 2)), int(round(cy - ph / 2))
+        if x2 - x1 < 2 or y2 - y1 < 2 or pw < 2 or ph < 2:
+            return
+        patch = cv2.resize(other[y1:y2, x1:x2], (pw, ph), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+        # An elliptical, feathered mask: the box's corners are the other clip's background, and a hard
+        # rectangle would teach the tower to spot pastes instead of telling objects apart.
+        yy, xx = np.mgrid[0:ph, 0:pw].astype(np.float32)
+        r2 = ((xx + 0.5) / pw * 2 - 1) ** 2 + ((yy + 0.5) / ph * 2 - 1) ** 2
+        alpha = np.clip(2.0 * (1.0 - r2), 0.0, 1.0)[..., None]
+        ox1, oy1, ox2, oy2 = max(px, 0), max(py, 0), min(px + pw, X), min(py + ph, X)
+        if ox2 > ox1 and oy2 > oy1:
+            a = alpha[oy1 - py : oy2 - py, ox1 - px : ox2 - px]
+            region = crop[oy1:oy2, ox1:ox2].astype(np.float32)
+            mixed = a * patch[oy1 - py : oy2 - py, ox1 - px : ox2 - px] + (1.0 - a) * region
+            crop[oy1:oy2, ox1:ox2] = np.clip(mixed + 0.5, 0, 255).astype(np.uint8)
 
     @staticmethod
     def _jitter(frame: np.ndarray, colour: tuple[np.ndarray, np.ndarray, bool]) -> np.ndarray:

@@ -235,8 +235,9 @@ class Bobby2Pi(nn.Module):
         """Raw BGR scene crop + buffer of `exemplar()` outputs -> outputs (the exported graph)."""
         return self.track_kernels(self.backbone(x), kbuf, zmask)
 
-    def trainable_groups(self, head_lr_scale: float) -> list[dict[str, object]]:
-        """Fusion and objectness at the full rate; NanoTrack's head at `head_lr_scale` (0 = frozen)."""
+    def trainable_groups(self, head_lr_scale: float, head_parts: str = "all") -> list[dict[str, object]]:
+        """Fusion and objectness at the full rate; NanoTrack's head at `head_lr_scale` (0 = frozen):
+        all of it, or (`head_parts="cls"`) its class tower and predictor only, the box tower frozen."""
         groups: list[dict[str, object]] = [
             {
                 "params": [
@@ -248,7 +249,11 @@ class Bobby2Pi(nn.Module):
             }
         ]
         if head_lr_scale > 0:
-            groups.append({"params": list(self.head.parameters()), "lr_scale": head_lr_scale})
+            if head_parts == "cls":
+                params = [p for name, p in self.head.named_parameters() if name.startswith(("cls_pw_tower", "cls_pred"))]
+            else:
+                params = list(self.head.parameters())
+            groups.append({"params": params, "lr_scale": head_lr_scale})
         return groups
 
 

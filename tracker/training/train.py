@@ -66,6 +66,7 @@ class TrainConfig:
     batch_size: int = 16
     lr: float = 1e-3
     head_lr_scale: float = 0.0  # pi: NanoTrack's head learning rate as a fraction of lr (0 = frozen)
+    head_parts: str = "all"  # pi: which of NanoTrack's head trains when head_lr_scale > 0: all, or cls (box tower frozen)
     weight_decay: float = 1e-4
     round_samples: int = 2048
     keep_rounds: int = 4
@@ -245,7 +246,7 @@ def init_model(cfg: TrainConfig, init: Path | None) -> Bobby2Pi | Bobby2Paper:
 
 def _param_groups(model: Bobby2Pi | Bobby2Paper, cfg: TrainConfig) -> list[dict[str, Any]]:
     if isinstance(model, Bobby2Pi):
-        groups = model.trainable_groups(cfg.head_lr_scale)
+        groups = model.trainable_groups(cfg.head_lr_scale, cfg.head_parts)
     else:
         groups = [{"params": [*model.mix.parameters(), *model.fc.parameters()], "lr_scale": 1.0}]
     out: list[dict[str, Any]] = []
