@@ -470,6 +470,21 @@ def test_train_checkpoints_and_resumes(tmp_path: Path) -> None:
         load_checkpoint(out / "broken.pt")
 
 
+def test_hold_out_leaves_clips_out_of_training(tmp_path: Path) -> None:
+    from tracker.training.train import TrainConfig, load_checkpoint, train
+
+    shared_path("peers", "nanotrack", "v2", "pytorch", "nanotrackv2.pth")
+    seqs = _tiny_synthetic(5, seed=4, length=10)
+    cfg = TrainConfig.for_variant("pi", minutes=0.001, round_samples=8, batch_size=4, synthetic_sequences=0,
+                                  keep_rounds=1, epochs_per_round=1, val_max_frames=0, hold_out=(seqs[1].name,))
+    train(cfg, tmp_path, None, tmp_path / "run", progress=False, sequences=(list(seqs[:4]), [seqs[4]]))
+    blob = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert blob["data"]["train"] == [seqs[0].name, seqs[2].name, seqs[3].name]
+    with pytest.raises(TrainingError, match="not a training clip"):
+        train(dataclasses.replace(cfg, hold_out=("nowhere",)), tmp_path, None, tmp_path / "run2", progress=False,
+              sequences=(list(seqs[:4]), [seqs[4]]))
+
+
 def test_setup_distributed_single_process_is_a_noop() -> None:
     from tracker.training.train import setup_distributed
 

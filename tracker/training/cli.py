@@ -46,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pi: which part of NanoTrack's head --head-lr-scale trains: all, or cls (the box tower stays frozen)")
     parser.add_argument("--paste-prob", type=float, default=None,
                         help="pi: share of scene crops with another clip's target pasted in as a look-alike, 0..1 (default 0)")
+    parser.add_argument("--hold-out", default=None, metavar="NAMES",
+                        help="comma-separated training clips this run leaves out, to check on afterwards (e.g. otb_Bolt,group1_3)")
     parser.add_argument("--search-size", type=int, default=None, help="pi: scene crop side in pixels (default 255)")
     parser.add_argument(
         "--fusion", choices=("attention", "shared", "mean"), default=None, help="pi: buffer fusion (default attention)"
@@ -93,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = TrainConfig.for_variant(args.config, **overrides)
         cfg = cfg.with_model(search_size=args.search_size, fusion=args.fusion)
+        if args.hold_out:
+            cfg = dataclasses.replace(cfg, hold_out=tuple(n.strip() for n in args.hold_out.split(",") if n.strip()))
         if args.paste_prob is not None:
             if not 0.0 <= args.paste_prob <= 1.0:
                 raise TrainingError(f"--paste-prob must be within 0..1, got {args.paste_prob}")

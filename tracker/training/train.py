@@ -67,6 +67,10 @@ class TrainConfig:
     lr: float = 1e-3
     head_lr_scale: float = 0.0  # pi: NanoTrack's head learning rate as a fraction of lr (0 = frozen)
     head_parts: str = "all"  # pi: which of NanoTrack's head trains when head_lr_scale > 0: all, or cls (box tower frozen)
+    # Training clips left out of this run (before the synthetic ones are made from the rest), so an
+    # experiment can check on footage the model never saw what the fixed validation videos lack
+    # (crossings of look-alikes); the fixed split of tracker/training/split.py is untouched.
+    hold_out: tuple[str, ...] = ()
     weight_decay: float = 1e-4
     round_samples: int = 2048
     keep_rounds: int = 4
@@ -142,6 +146,7 @@ def config_from_dict(d: dict[str, Any]) -> TrainConfig:
     model = ModelConfig(**d.pop("model"))
     samples = d.pop("samples")
     samples["distractor_counts"] = tuple(samples["distractor_counts"])
+    d["hold_out"] = tuple(d.get("hold_out", ()))
     return TrainConfig(model=model, samples=SampleConfig(**samples), loss=LossConfig(**d.pop("loss")), **d)
 
 
@@ -338,6 +343,12 @@ def _train(
     torch.manual_seed(seed)
     np.random.seed(seed % (1 << 32))
     train_seqs, val_seqs = sequences if sequences is not None else load_sequences(data, extra)
+    if cfg.hold_out:
+        unknown = sorted(set(cfg.hold_out) - {s.name for s in train_seqs})
+        if unknown:
+            raise TrainingError(f"--hold-out {','.join(unknown)}: not a training clip of these datasets")
+        train_seqs = [s for s in train_seqs if s.name not in cfg.hold_out]
+        log.info("held out of training (an experiment's own check set): %s", ", ".join(cfg.hold_out))
     synthetic = make_synthetic(train_seqs, cfg.synthetic_sequences, cfg.seed + 17)
     log.info("training on %d real + %d synthetic sequences; validating on %d", len(train_seqs), len(synthetic), len(val_seqs))
 
