@@ -129,6 +129,36 @@ def test_specs_carry_overrides_and_the_global_set_sits_under_them() -> None:
         parse_spec("bobby3")
 
 
+def test_a_spec_can_name_its_own_export_and_the_cache_keys_on_its_files(tmp_path: Path) -> None:
+    """``bobby2:model=<stem>`` runs another export beside the shipped one in the same protocol run (a
+    checkpoint against the shipped model, paired): the stem keeps its case, int8 adds -int8, a missing
+    file is named, and the run's key changes with the export's files."""
+    import shutil
+
+    from tracker.bobby2 import model_stem
+    from tracker.robust.cache import tracker_fingerprint
+    from tracker.robust.specs import BuildConfig
+
+    shipped = model_stem("bobby2")
+    stem = tmp_path / "Copy" / "bobby2_pi"
+    stem.parent.mkdir()
+    for suffix in (".exemplar.onnx", ".track.onnx", ".wide.onnx", "-int8.exemplar.onnx", "-int8.track.onnx", "-int8.wide.onnx"):
+        shutil.copy(shipped.with_name(shipped.name + suffix), stem.with_name(stem.name + suffix))
+    spec = parse_spec(f"bobby2:model={stem}:xi=5")
+    assert spec.model == stem and spec.params == {"xi": 5} and spec.label == f"bobby2:model={stem}:xi=5"
+    assert parse_spec(f"bobby2-int8:model={stem}").model == stem
+    same = tracker_fingerprint(parse_spec(f"bobby2:model={stem}"), BuildConfig())
+    assert same == tracker_fingerprint(parse_spec(f"bobby2:model={stem}"), BuildConfig())
+    stem.with_name(stem.name + ".wide.onnx").write_bytes(b"other")
+    assert tracker_fingerprint(parse_spec(f"bobby2:model={stem}"), BuildConfig()) != same
+    tracker = parse_spec(f"bobby2-int8:model={stem}").build()
+    assert Path(tracker.track_path).name == "bobby2_pi-int8.track.onnx"  # type: ignore[attr-defined]
+    with pytest.raises(SpecError, match="missing"):
+        parse_spec(f"bobby2:model={tmp_path / 'nowhere'}")
+    with pytest.raises(SpecError, match="model=<stem> is for"):
+        parse_spec(f"nano:model={stem}")
+
+
 def test_bootstrap_of_a_tracker_against_itself_is_exactly_zero() -> None:
     rng = np.random.default_rng(1)
 

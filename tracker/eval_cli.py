@@ -71,7 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="kcf,csrt,nano",
         help=f"comma-separated tracker specs: a name ({', '.join(TRACKER_NAMES)}), for the bobby2 names "
         "optionally with :key=value overrides of --set's keys, e.g. bobby2,bobby2:anchor_slots=1:xi=0 "
-        "(two configurations of one tracker in one run; the spec is its label)",
+        "(two configurations of one tracker in one run; the spec is its label), or with :model=<stem> another "
+        "export, e.g. bobby2,bobby2:model=runs/x/bobby2_pi (a checkpoint against the shipped model, paired)",
     )
     parser.add_argument("--report", type=Path, required=True, help="write the JSON report here")
     parser.add_argument("--plot", type=Path, help="write the success plot PNG here")

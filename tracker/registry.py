@@ -135,6 +135,15 @@ def build_tracker(
     raise TrackerUnavailable(f"{name}: unknown tracker (known: {', '.join(TRACKER_NAMES)})")
 
 
+def bobby2_stem(variant: str, model: Path) -> Path:
+    """The stem `variant` loads from an export named `model`: fp32 and -int8 graphs sit side by side,
+    so ``bobby2-int8`` with ``runs/x/bobby2_pi`` loads ``runs/x/bobby2_pi-int8``."""
+    stem = Path(model)
+    if variant == "bobby2-int8" and not stem.name.endswith("-int8"):
+        return stem.with_name(stem.name + "-int8")
+    return stem
+
+
 def _build_bobby2(variant: str, threads: int, model: Path | None = None, overrides: Mapping[str, Any] | None = None) -> Tracker:
     try:
         module = importlib.import_module("tracker.bobby2")
@@ -152,10 +161,7 @@ def _build_bobby2(variant: str, threads: int, model: Path | None = None, overrid
     from tracker.bobby2 import variant_params
 
     if model is not None:
-        stem = Path(model)
-        if variant == "bobby2-int8" and not stem.name.endswith("-int8"):
-            stem = stem.with_name(stem.name + "-int8")  # <stem> names an export: fp32 and -int8 side by side
-        extra["model"] = stem
+        extra["model"] = bobby2_stem(variant, model)
     custom: Tracker = build(variant, threads=threads, params=variant_params(variant, **extra))
     return custom
 

@@ -66,12 +66,8 @@ def _model_files(spec: TrackerSpec, config: BuildConfig) -> list[Path]:
         from tracker.bobby2 import model_stem
         from tracker.model_io import model_paths, wide_path
 
-        if config.bobby2_model is not None:
-            stem = Path(config.bobby2_model)
-            if spec.name == "bobby2-int8" and not stem.name.endswith("-int8"):
-                stem = stem.with_name(stem.name + "-int8")
-        else:
-            stem = model_stem(spec.name)
+        model = spec.model if spec.model is not None else config.bobby2_model
+        stem = registry.bobby2_stem(spec.name, Path(model)) if model is not None else model_stem(spec.name)
         return [*model_paths(stem), wide_path(stem)]  # file_hash says "missing" for a model without a wide graph
     if spec.name in getattr(registry, "PAPER_NAMES", ()):
         from tracker.research_cache import default_siamfc_dir

@@ -39,6 +39,7 @@ class TrackerSpec:
     label: str
     name: str
     overrides: tuple[tuple[str, Any], ...] = field(default=())
+    model: Path | None = None  # ``bobby2:model=<stem>``: this spec's export instead of the shipped one
 
     @property
     def params(self) -> dict[str, Any]:
@@ -51,7 +52,7 @@ class TrackerSpec:
             self.name,
             threads=config.threads,
             nano_dir=config.nano_dir,
-            bobby2_model=config.bobby2_model,
+            bobby2_model=self.model if self.model is not None else config.bobby2_model,
             bobby2_params=self.params or None,
         )
 
@@ -59,7 +60,22 @@ class TrackerSpec:
 def parse_spec(text: str, base: Mapping[str, Any] | None = None) -> TrackerSpec:
     """``name[:key=value...]`` -> TrackerSpec; `base` (the global ``--set``) sits under a bobby2 spec's own."""
     label = text.strip().lower()
-    name, *items = [p.strip() for p in label.split(":")]
+    name, *raw = [p.strip() for p in text.strip().split(":")]
+    name = name.lower()
+    # model=<stem> keeps its case (a path); every other item is a setting, lower-cased like the label
+    models = [p.partition("=")[2].strip() for p in raw if p.lower().startswith("model=")]
+    items = [p.lower() for p in raw if not p.lower().startswith("model=")]
+    model: Path | None = None
+    if models:
+        if name not in BOBBY2_NAMES or len(models) > 1:
+            raise SpecError(f"{text.strip()!r}: model=<stem> is for one bobby2 export per spec ({', '.join(BOBBY2_NAMES)})")
+        model = Path(models[0])
+        from tracker.model_io import model_paths
+
+        _, track = model_paths(registry.bobby2_stem(name, model))
+        if not track.is_file():
+            raise SpecError(f"{text.strip()!r}: {track} is missing (model=<stem> names an export's files <stem>.track.onnx ...)")
+        label = f"{name}:" + ":".join([f"model={model}", *items]) if items else f"{name}:model={model}"
     if name not in TRACKER_NAMES:
         raise SpecError(f"unknown tracker {name!r} in {text.strip()!r} (known: {', '.join(TRACKER_NAMES)})")
     paper = tuple(getattr(registry, "PAPER_NAMES", ()))
@@ -84,7 +100,7 @@ def parse_spec(text: str, base: Mapping[str, Any] | None = None) -> TrackerSpec:
             variant_params(name, **overrides)  # range-checked now: a bad value names itself before anything runs
         except TrackerError as exc:
             raise SpecError(f"{text.strip()!r}: {exc}") from exc
-    return TrackerSpec(label, name, tuple(sorted(overrides.items())))
+    return TrackerSpec(label, name, tuple(sorted(overrides.items())), model)
 
 
 def parse_specs(text: str, base: Mapping[str, Any] | None = None) -> list[TrackerSpec]:
