@@ -149,10 +149,10 @@ def test_crop_at_border_is_centred_and_padded(toy_dir):
     # Target touching the top-left corner: the exemplar crop must stay square and centred on it.
     frame = scene((20.0, 15.0))
     t.init(frame, (0.0, 0.0, 40.0, 30.0))
-    crop = t._zcrop.astype(np.float64).mean(axis=2)
+    crop = t._z.crop.astype(np.float64).mean(axis=2)
     ys, xs = np.nonzero(crop > 128)
     assert abs(xs.mean() + 0.5 - Z / 2) < 1.0 and abs(ys.mean() + 0.5 - Z / 2) < 1.0
-    assert np.allclose(t._zcrop[0, 0], 20, atol=1)  # padded with the frame's mean colour, not clipped
+    assert np.allclose(t._z.crop[0, 0], 20, atol=1)  # padded with the frame's mean colour, not clipped
     # Slide along the border and into the corner: boxes must stay exact.
     for k in range(1, 15):
         c = (20.0 + 4 * k, 15.0)

@@ -109,6 +109,42 @@ def _cosine(a: np.ndarray, b: np.ndarray) -> float:
     return float(fa @ fb / (na * nb)) if na > 0 and nb > 0 else 0.0
 
 
+class CropInput:
+    """A square crop of the frame and the float32 NCHW tensor a graph takes, in buffers made once and
+    reused on every frame (the exemplar crop, the search crop and the wide look's each own one).
+
+    HWC -> CHW goes through uint8 planes (cv2.split) then one contiguous cast: ~2.5x faster than
+    casting a transposed view (measured 0.19 vs 0.53 ms for a 255 crop)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.crop = np.empty((size, size, 3), np.uint8)
+        self._chw = np.empty((3, size, size), np.uint8)
+        self._planes = [self._chw[c] for c in range(3)]
+        self.tensor = np.empty((1, 3, size, size), np.float32)
+
+    def cut(self, frame: np.ndarray, center: tuple[float, float], side: float, pad: tuple[float, float, float]) -> float:
+        """Crop the `side`-px square at `center` (padded with `pad`) into `crop`; returns the scale,
+        crop pixels per frame pixel."""
+        _, scale = crop_square(frame, center, side, self.size, pad, out=self.crop)
+        return scale
+
+    def to_tensor(self) -> np.ndarray:
+        """`crop` as the graph's [1, 3, size, size] float32 input (BGR 0..255, as the model was exported)."""
+        cv2.split(self.crop, self._planes)
+        np.copyto(self.tensor[0], self._chw, casting="unsafe")
+        return self.tensor
+
+
+def objectness_of(output: np.ndarray, name: str) -> float:
+    """The graph's objectness output as a number in 0..1; a non-finite one is 0 (target absent), with a warning."""
+    obj = float(np.asarray(output).reshape(-1)[0])
+    if not math.isfinite(obj):
+        log.warning("%s: objectness is %r; treating the frame as target absent", name, obj)
+        return 0.0
+    return min(max(obj, 0.0), 1.0)
+
+
 @dataclass(frozen=True)
 class GateVerdict:
     """What `RelockGate.check` decided about one candidate detection while the target is lost."""
@@ -275,25 +311,17 @@ class WideLook:
         self.spec = wide
         self.ratio = wide.search_size / spec.search_size
         self.decoder = MapDecoder(wide.score_size, wide.stride, wide.score_offset, params.penalty_k, params.window_influence, params.size_lr)
-        X = wide.search_size
-        self._crop = np.empty((X, X, 3), np.uint8)
-        self._chw = np.empty((3, X, X), np.uint8)
-        self._planes = [self._chw[c] for c in range(3)]
-        self._x = np.empty((1, 3, X, X), np.float32)
+        self._input = CropInput(wide.search_size)
 
     def look(
         self, frame: np.ndarray, center: tuple[float, float], side: float, pad: tuple[float, float, float],
         buffer: ExemplarBuffer, size: tuple[float, float],
     ) -> tuple[float, Proposal, float]:
         """(objectness, proposal in wide-crop pixels, crop scale) of a window `ratio` x `side` at `center`."""
-        X = self.spec.search_size
-        _, scale = crop_square(frame, center, side * self.ratio, X, pad, out=self._crop)
-        cv2.split(self._crop, self._planes)
-        np.copyto(self._x[0], self._chw, casting="unsafe")
-        obj, cls, loc = self.session.run(["obj", "cls", "loc"], {"x": self._x, "zbuf": buffer.zbuf, "zmask": buffer.zmask})
-        o = float(np.asarray(obj).reshape(-1)[0])
-        o = min(max(o, 0.0), 1.0) if math.isfinite(o) else 0.0
-        return o, self.decoder.decode(cls, loc, size[0] * scale, size[1] * scale), scale
+        scale = self._input.cut(frame, center, side * self.ratio, pad)
+        x = self._input.to_tensor()
+        obj, cls, loc = self.session.run(["obj", "cls", "loc"], {"x": x, "zbuf": buffer.zbuf, "zmask": buffer.zmask})
+        return objectness_of(obj, f"{self.path.name}"), self.decoder.decode(cls, loc, size[0] * scale, size[1] * scale), scale
 
 
 class Bobby2Tracker:
@@ -356,17 +384,8 @@ class Bobby2Tracker:
             if spec.head == "map"
             else None
         )
-        # Buffers allocated once and reused on every frame.
-        self._zcrop = np.empty((Z, Z, 3), np.uint8)
-        self._xcrop = np.empty((X, X, 3), np.uint8)
-        self._zin = np.empty((1, 3, Z, Z), np.float32)
-        self._xin = np.empty((1, 3, X, X), np.float32)
-        # HWC -> CHW goes through uint8 planes (cv2.split) then one contiguous cast: ~2.5x faster
-        # than casting a transposed view (measured 0.19 vs 0.53 ms for a 255 crop).
-        self._zchw = np.empty((3, Z, Z), np.uint8)
-        self._xchw = np.empty((3, X, X), np.uint8)
-        self._zplanes = [self._zchw[c] for c in range(3)]
-        self._xplanes = [self._xchw[c] for c in range(3)]
+        self._z = CropInput(Z)  # the exemplar crop (init, refresh, re-lock appearance)
+        self._x = CropInput(X)  # the search crop
         self.wide: WideLook | None = None
         if params.wide_look and spec.head == "map":
             wpath = wide_path(stem)
@@ -437,10 +456,8 @@ class Bobby2Tracker:
         """Exemplar-graph features [1, C, h, w] of `box` in `frame` (init, refresh, experiments)."""
         x, y, w, h = box
         side = context_side(w, h, self.context)
-        crop_square(frame, (x + w / 2.0, y + h / 2.0), side, self.spec.exemplar_size, self._pad, out=self._zcrop)
-        cv2.split(self._zcrop, self._zplanes)
-        np.copyto(self._zin[0], self._zchw, casting="unsafe")
-        (zf,) = self._exemplar.run(["zf"], {"z": self._zin})
+        self._z.cut(frame, (x + w / 2.0, y + h / 2.0), side, self._pad)
+        (zf,) = self._exemplar.run(["zf"], {"z": self._z.to_tensor()})
         return np.asarray(zf, dtype=np.float32)
 
     # -------------------------------------------------------------- protocol
@@ -569,19 +586,14 @@ class Bobby2Tracker:
         center, side = self._search_window(W, H)
         normal_side = self._normal_side()
         self.search_center, self.search_side = center, side
-        _, scale = crop_square(frame, center, side, X, self._pad, out=self._xcrop)
+        scale = self._x.cut(frame, center, side, self._pad)
         t1 = self._timer()
-        cv2.split(self._xcrop, self._xplanes)
-        np.copyto(self._xin[0], self._xchw, casting="unsafe")
+        xin = self._x.to_tensor()
         t2 = self._timer()
-        outs = self._track.run(self._out_names, {"x": self._xin, "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask})
+        outs = self._track.run(self._out_names, {"x": xin, "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask})
         t3 = self._timer()
 
-        obj = float(np.asarray(outs[0]).reshape(-1)[0])
-        if not math.isfinite(obj):
-            log.warning("%s: objectness is %r; treating the frame as target absent", self.name, obj)
-            obj = 0.0
-        obj = min(max(obj, 0.0), 1.0)
+        obj = objectness_of(outs[0], self.name)
         relocking = self._lost > 0
         self._last_map = None
         widened = relocking and self._lost > p.redetect_patience and not confirming  # window off the last position
