@@ -101,6 +101,23 @@ def test_coarse_sighting_only_says_where_to_look_and_a_dip_relocks_at_once():
     assert "implausible" in g.check((300, 100), 3, never, dip=True).reason
 
 
+def test_colours_refuse_a_close_look_and_a_dip_but_not_a_coarse_sighting():
+    g = gate(relock_confirm=2, relock_motion_base=1.0, relock_appearance=0.8)
+    g.calibrate(0.9)
+
+    def no_colour() -> bool:
+        raise AssertionError("a coarse sighting or an implausible one is not colour-checked")
+
+    assert g.check((120, 100), 15, never, coarse=True, colours=no_colour).pending  # rough position: later
+    assert "implausible" in g.check((300, 100), 3, never, dip=True, colours=no_colour).reason
+    g.check((120, 100), 15, never, coarse=True)
+    v = g.check((118, 100), 16, never, colours=lambda: False)  # refused before the similarity runs
+    assert not v.accept and not v.pending and "colours" in v.reason and g.candidate is None
+    assert "colours" in g.check((110, 100), 3, never, dip=True, colours=lambda: False).reason
+    assert g.check((110, 100), 3, never, dip=True, colours=lambda: True).accept
+    assert g.check((118, 100), 16, lambda: 0.95, colours=lambda: True).reason == "confirming 1/2"
+
+
 def test_gate_params_are_validated():
     for bad in ({"relock_confirm": 0}, {"relock_agree": 0.0}, {"relock_motion_base": 0.0},
                 {"relock_motion_speed": -0.1}, {"frame_rate": 0.0}, {"relock_appearance": 1.5}, {"relock_quantile": -0.1},

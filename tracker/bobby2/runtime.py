@@ -157,9 +157,11 @@ class GateVerdict:
 class RelockGate:
     """Decides whether a detection made while the target is lost may re-lock the tracker.
 
-    Objectness cannot tell the target from a twin, so three independent checks run, cheapest first:
+    Objectness cannot tell the target from a twin, so independent checks run, cheapest first:
     1. motion: the candidate must lie within (base + speed * lost time) target sizes of the last
        tracked centre (the target cannot have got further yet);
+    colours (when the tracker passes a colour check, `colour_gate`): the candidate must hold the
+       operator's target's colours rather than its surround's (tracker/bobby2/colour.py);
     2. appearance: the cosine similarity of its exemplar features with the buffered views of the
        target (slot 0, the operator's, and the refreshed ones; the best counts) must reach
        `relock_appearance` x the `relock_quantile` of the similarities seen between slot 0 and the
@@ -168,8 +170,9 @@ class RelockGate:
     3. confirmation: `relock_confirm` consecutive agreeing detections.
     A sighting in a widened or scanning window is coarse: it is only checked for motion and tells
     the next frame where to look closely. A dip (lost no longer than the re-detection patience,
-    searched in the normal window) needs only the motion check, as before the gate.
-    Pure logic on numbers (the tracker supplies similarities), so it is unit-tested on its own.
+    searched in the normal window) needs only the motion and colour checks.
+    Pure logic on numbers (the tracker supplies similarities and colour verdicts), so it is unit-tested
+    on its own.
     """
 
     def __init__(self, params: Bobby2Params) -> None:
@@ -248,8 +251,11 @@ class RelockGate:
         similarity: Callable[[], float],
         coarse: bool = False,
         dip: bool = False,
+        colours: Callable[[], bool] | None = None,
     ) -> GateVerdict:
-        """Judge one detection above the objectness bar; `similarity()` runs only when it is needed.
+        """Judge one detection above the objectness bar; `similarity()` and `colours()` run only when
+        they are needed. `colours()` says whether the candidate holds the target's colours (the colour
+        gate, tracker/bobby2/colour.py); a close look (not a coarse sighting) must pass it, dips too.
 
         A `coarse` detection (from a widened or scanning window, where the target is a few pixels
         and its position rough) is only checked for motion and becomes the place to look at closely
@@ -267,6 +273,9 @@ class RelockGate:
         if coarse:
             self._candidate, self._streak = (float(center[0]), float(center[1])), 0
             return GateVerdict(False, True, "seen in a wide window: looking closer")
+        if colours is not None and not colours():
+            self.miss()
+            return GateVerdict(False, False, "colours of the surround, not the target")
         if dip:
             self.miss()
             return GateVerdict(True, False, "")
@@ -620,23 +629,17 @@ class Bobby2Tracker:
             # The candidate is judged at the belief's size: a widened window's box size is coarse,
             # and the target does not change size while unseen any more than the belief does.
             cx, cy, cand = self._at_belief_size(center, prop, X, scale)
-            coarse = widened or side > _COARSE * normal_side
-            # A close look (not a coarse sighting, whose position is rough) must hold the target's colours.
-            if p.colour_gate and not coarse and not self.colour.check(frame, cand).passed:
-                self.gate.miss()
-                present = False
-                reason = "colours of the surround, not the target"
-            else:
-                verdict = self.gate.check(
-                    (cx, cy),
-                    self._lost,
-                    lambda: self._similarity(self.exemplar_features(frame, cand)),
-                    coarse=coarse,
-                    dip=self._lost <= p.redetect_patience and not confirming,
-                )
-                present, reason = verdict.accept, verdict.reason
-                if verdict.pending:
-                    shown = cand
+            verdict = self.gate.check(
+                (cx, cy),
+                self._lost,
+                lambda: self._similarity(self.exemplar_features(frame, cand)),
+                coarse=widened or side > _COARSE * normal_side,
+                dip=self._lost <= p.redetect_patience and not confirming,
+                colours=(lambda: self.colour.check(frame, cand).passed) if p.colour_gate else None,
+            )
+            present, reason = verdict.accept, verdict.reason
+            if verdict.pending:
+                shown = cand
             self._look_side = side / 2.0 if shown is not None else 0.0
             if not present:
                 log.debug("%s: frame %d candidate at %s (objectness %.3f) not re-locked: %s",
