@@ -159,6 +159,24 @@ def test_a_spec_can_name_its_own_export_and_the_cache_keys_on_its_files(tmp_path
         parse_spec(f"nano:model={stem}")
 
 
+def test_frames_on_the_wrong_object_are_counted_per_video() -> None:
+    from tracker.robust.report import RunScore, summarize_tracker, wrong_frames
+
+    # 6 present frames: on the target, off it while "present" (twice: one IoU 0, one NaN box), off it
+    # and called absent, on it and called absent, on it.
+    fs = metrics.FrameScores(np.array([0.7, 0.0, np.nan, 0.0, 0.4, 0.6]), np.zeros(6),
+                             np.array([True, True, True, False, False, True]), np.zeros(0, bool))
+    assert wrong_frames(fs) == 2
+    clean = metrics.FrameScores(np.array([0.7, 0.5]), np.zeros(2), np.array([True, True]), np.zeros(0, bool))
+
+    def run(video: str, scores: metrics.FrameScores) -> tuple[RunScore, metrics.FrameScores, np.ndarray]:
+        return RunScore(video, "as-is", 0, (0.0, 0.0, 1.0, 1.0), metrics.summarize(scores), False), scores, np.zeros(1)
+
+    t = summarize_tracker("x", [run("a", fs), run("a", fs), run("b", clean)], ["a", "b"])
+    assert t.video("a").wrong_frames == 4 and t.video("b").wrong_frames == 0
+    assert t.pooled.wrong_lock == pytest.approx(4 / 14)  # the pooled "wrong" column counts the same frames
+
+
 def test_bootstrap_of_a_tracker_against_itself_is_exactly_zero() -> None:
     rng = np.random.default_rng(1)
 
@@ -215,8 +233,12 @@ def test_robust_eval_command_prints_tables_and_writes_report_and_plot(
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "AO per video" in out and "minus null" in out and "runs: 12 due, 0 from cache" in out
-    assert "present frames called absent (1 - TPR)" in out
+    assert "present frames called absent (1 - TPR)" in out and "present on the wrong object (IoU 0)" in out
     data = json.loads(report.read_text())
+    for label in ("null", "kcf"):  # the JSON's per-video wrong frames add up to the pooled wrong share
+        t = data["trackers"][label]
+        present = t["frames"] - t["absent_frames"]
+        assert sum(v["wrong_frames"] for v in t["videos"].values()) == round(t["wrong_lock"] * present)
     # null says "absent" on every frame with the init box held: lost + unsure is all of 1 - TPR
     null = data["trackers"]["null"]
     assert null["gone_lost"] + null["gone_unsure"] == pytest.approx(1.0 - null["TPR"])

@@ -42,6 +42,7 @@ class VideoRow:
     ao_mean: float
     ao_min: float
     ao_max: float
+    wrong_frames: int = 0  # present frames called present with the box off the target (IoU 0), over its runs
 
     @property
     def spread(self) -> float:
@@ -142,7 +143,8 @@ def _tracker_dict(t: TrackerResult) -> dict[str, Any]:
         "curve_low": t.curve_low.tolist(),
         "curve_high": t.curve_high.tolist(),
         "videos": {
-            v.video: {"runs": v.runs, "AO_mean": v.ao_mean, "AO_min": v.ao_min, "AO_max": v.ao_max, "spread": v.spread}
+            v.video: {"runs": v.runs, "AO_mean": v.ao_mean, "AO_min": v.ao_min, "AO_max": v.ao_max, "spread": v.spread,
+                      "wrong_frames": v.wrong_frames}
             for v in t.videos
         },
         "per_run": [
@@ -184,11 +186,12 @@ def summarize_tracker(
     rows = []
     for video in videos:
         aos = np.array([r.summary.AO for r, _, _ in runs if r.video == video], dtype=np.float64)
+        wrong = sum(wrong_frames(fs) for r, fs, _ in runs if r.video == video)
         finite = aos[np.isfinite(aos)]
         if finite.size:
-            rows.append(VideoRow(video, int(aos.size), float(finite.mean()), float(finite.min()), float(finite.max())))
+            rows.append(VideoRow(video, int(aos.size), float(finite.mean()), float(finite.min()), float(finite.max()), wrong))
         else:
-            rows.append(VideoRow(video, int(aos.size), math.nan, math.nan, math.nan))
+            rows.append(VideoRow(video, int(aos.size), math.nan, math.nan, math.nan, wrong))
     by_variant: dict[str, list[metrics.FrameScores]] = {}
     for r, fs, _ in runs:
         by_variant.setdefault(r.variant, []).append(fs)
@@ -210,6 +213,12 @@ def summarize_tracker(
         lost,
         unsure,
     )
+
+
+def wrong_frames(scores: metrics.FrameScores) -> int:
+    """Frames of one run on which the tracker said `present` with its box off the target (IoU 0): on
+    another object or on nothing; a crossing that hands the track to a look-alike shows here."""
+    return int(np.sum(scores.said_present_on_present.astype(bool) & ~(np.nan_to_num(scores.ious) > 0.0)))
 
 
 def gone_while_there(scores: Sequence[metrics.FrameScores]) -> tuple[float, float]:
@@ -274,6 +283,23 @@ def format_videos(report: RobustReport) -> str:
     return "\n".join(lines)
 
 
+def format_wrong(report: RobustReport) -> str:
+    """Per video where any tracker has some: frames called present with the box off the target, over
+    all its runs (where the identity went to something else: crossings, look-alikes, drift)."""
+    if not report.trackers:
+        return ""
+    videos = [v for v in report.videos if any(t.video(v).wrong_frames for t in report.trackers)]
+    if not videos:
+        return "present on the wrong object (IoU 0): no frame, any tracker"
+    vw = max(12, *(len(v) + 2 for v in videos))
+    cw = max(10, *(len(t.label) + 2 for t in report.trackers))
+    lines = ["present on the wrong object (IoU 0): frames over all runs, videos with any",
+             f"{'video':<{vw}}" + "".join(f"{t.label:>{cw}}" for t in report.trackers)]
+    for v in videos:
+        lines.append(f"{v:<{vw}}" + "".join(f"{t.video(v).wrong_frames:>{cw}}" for t in report.trackers))
+    return "\n".join(lines)
+
+
 def format_comparisons(report: RobustReport) -> str:
     """Each tracker minus the baseline: point difference and 95 % interval per metric."""
     if not report.comparisons:
@@ -307,7 +333,7 @@ def format_report(report: RobustReport) -> str:
         "AO per video: mean [min, max] over its runs",
         format_videos(report),
     ]
-    parts += ["", format_gone(report)]
+    parts += ["", format_gone(report), "", format_wrong(report)]
     if report.comparisons:
         parts += ["", format_comparisons(report)]
     if report.not_applicable:
