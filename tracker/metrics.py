@@ -250,11 +250,16 @@ def summarize(scores: FrameScores | Iterable[FrameScores]) -> Summary:
     )
 
 
+def wrong_lock_mask(ious: np.ndarray, said_on_present: np.ndarray) -> np.ndarray:
+    """Present frames called present with a box that misses the target entirely (IoU 0, or no box)."""
+    return np.asarray(said_on_present, dtype=bool) & (np.nan_to_num(ious) <= 0.0)
+
+
 def wrong_lock_rate(ious: np.ndarray, said_on_present: np.ndarray) -> float | None:
     """Share of present frames called present with a box that misses the target entirely (IoU 0)."""
     if ious.size == 0:
         return None
-    return float(np.mean(said_on_present & (np.nan_to_num(ious) <= 0.0)))
+    return float(np.mean(wrong_lock_mask(ious, said_on_present)))
 
 
 def pooled_curve(scores: Iterable[FrameScores]) -> np.ndarray:

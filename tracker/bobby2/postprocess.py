@@ -157,7 +157,6 @@ class MapDecoder:
             lr=lr,
         )
 
-
     def local_maxima(self, floor: float, limit: int = 5) -> list[tuple[float, float, float]]:
         """After `decode`: the last map's candidates, best first (the chosen location first). A candidate
         is a local maximum (3x3) of the penalised, windowed score whose raw score reaches `floor`;

@@ -330,7 +330,7 @@ class WideLook:
         scale = self._input.cut(frame, center, side * self.ratio, pad)
         x = self._input.to_tensor()
         obj, cls, loc = self.session.run(["obj", "cls", "loc"], {"x": x, "zbuf": buffer.zbuf, "zmask": buffer.zmask})
-        return objectness_of(obj, f"{self.path.name}"), self.decoder.decode(cls, loc, size[0] * scale, size[1] * scale), scale
+        return objectness_of(obj, self.path.name), self.decoder.decode(cls, loc, size[0] * scale, size[1] * scale), scale
 
 
 class Bobby2Tracker:
@@ -628,7 +628,7 @@ class Bobby2Tracker:
         if detected and relocking:
             # The candidate is judged at the belief's size: a widened window's box size is coarse,
             # and the target does not change size while unseen any more than the belief does.
-            cx, cy, cand = self._at_belief_size(center, prop, X, scale)
+            cx, cy, cand = self._at_belief_size(center, prop.cx, prop.cy, X, scale)
             verdict = self.gate.check(
                 (cx, cy),
                 self._lost,
@@ -692,19 +692,19 @@ class Bobby2Tracker:
         if w_obj < threshold:
             return False, obj, prop, scale, X, side
         Xw = self.wide.spec.search_size
-        if self.params.colour_gate and not self.colour.check(frame, self._at_belief_size(center, w_prop, Xw, w_scale)[2]).passed:
+        if self.params.colour_gate and not self.colour.check(frame, self._at_belief_size(center, w_prop.cx, w_prop.cy, Xw, w_scale)[2]).passed:
             log.debug("%s: frame %d wide look found colours of the surround, not the target", self.name, self._frame)
             return False, obj, prop, scale, X, side
         return True, w_obj, w_prop, w_scale, Xw, side * self.wide.ratio
 
     def _at_belief_size(
-        self, center: tuple[float, float], prop: Proposal, crop_size: int, scale: float
+        self, center: tuple[float, float], px: float, py: float, crop_size: int, scale: float
     ) -> tuple[float, float, Box]:
-        """(cx, cy, box): the proposal's centre in frame pixels (a crop of `crop_size` px at `scale`
+        """(cx, cy, box): crop pixel (px, py) in frame pixels (a crop of `crop_size` px at `scale`
         around `center`) and the box there at the belief's size, what the colour model and the re-lock
         gate judge (a widened window's box size is coarse)."""
-        cx = center[0] + (prop.cx - crop_size / 2.0) / scale
-        cy = center[1] + (prop.cy - crop_size / 2.0) / scale
+        cx = center[0] + (px - crop_size / 2.0) / scale
+        cy = center[1] + (py - crop_size / 2.0) / scale
         w, h = self._size
         return cx, cy, (cx - w / 2.0, cy - h / 2.0, w, h)
 
@@ -716,12 +716,7 @@ class Bobby2Tracker:
         if self._last_map is None:
             return []
         decoder, center, scale, X = self._last_map
-        w, h = self._size
-        out: list[tuple[Box, float]] = []
-        for px, py, raw in decoder.local_maxima(floor, limit):
-            cx, cy = center[0] + (px - X / 2.0) / scale, center[1] + (py - X / 2.0) / scale
-            out.append(((cx - w / 2.0, cy - h / 2.0, w, h), raw))
-        return out
+        return [(self._at_belief_size(center, px, py, X, scale)[2], raw) for px, py, raw in decoder.local_maxima(floor, limit)]
 
     def _similarity(self, zf: np.ndarray) -> float:
         """How much a candidate looks like the target: its best cosine over the buffered exemplars

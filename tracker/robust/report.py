@@ -218,7 +218,7 @@ def summarize_tracker(
 def wrong_frames(scores: metrics.FrameScores) -> int:
     """Frames of one run on which the tracker said `present` with its box off the target (IoU 0): on
     another object or on nothing; a crossing that hands the track to a look-alike shows here."""
-    return int(np.sum(scores.said_present_on_present.astype(bool) & ~(np.nan_to_num(scores.ious) > 0.0)))
+    return int(np.sum(metrics.wrong_lock_mask(scores.ious, scores.said_present_on_present)))
 
 
 def gone_while_there(scores: Sequence[metrics.FrameScores]) -> tuple[float, float]:

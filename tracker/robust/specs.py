@@ -75,7 +75,7 @@ def parse_spec(text: str, base: Mapping[str, Any] | None = None) -> TrackerSpec:
         _, track = model_paths(registry.bobby2_stem(name, model))
         if not track.is_file():
             raise SpecError(f"{text.strip()!r}: {track} is missing (model=<stem> names an export's files <stem>.track.onnx ...)")
-        label = f"{name}:" + ":".join([f"model={model}", *items]) if items else f"{name}:model={model}"
+        label = ":".join([name, f"model={model}", *items])
     if name not in TRACKER_NAMES:
         raise SpecError(f"unknown tracker {name!r} in {text.strip()!r} (known: {', '.join(TRACKER_NAMES)})")
     paper = tuple(getattr(registry, "PAPER_NAMES", ()))
