@@ -429,6 +429,9 @@ class Bobby2Tracker:
         self._present = True
         self.search_side = 0.0
         self.search_center = center
+        self.last_refusal = ""
+        """Why this frame's detection did not make the target present: the re-lock gate's reason, or the
+        wide look's colour check; "" when there was none (tracker/absence_causes.py counts them)."""
         self._last_map: tuple[MapDecoder, tuple[float, float], float, int] | None = None
 
     @property
@@ -562,6 +565,19 @@ class Bobby2Tracker:
                 center = grid[self._scan % len(grid)]
         return center, side
 
+    @property
+    def normal_side(self) -> float:
+        """Side (frame pixels) of the search window around the belief when the target is locked."""
+        return self._normal_side()
+
+    def objectness_at(self, frame: np.ndarray, center: tuple[float, float], side: float) -> float:
+        """Objectness of a search window of `side` at `center`, with the buffer as it is: a look that
+        changes no tracking state (it reuses the search crop's buffer, which every update cuts anew).
+        What tracker/absence_causes.py asks of a window placed on the ground truth."""
+        self._x.cut(frame, center, side, self._pad)
+        outs = self._track.run(self._out_names, {"x": self._x.to_tensor(), "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask})
+        return objectness_of(outs[0], self.name)
+
     def _normal_side(self) -> float:
         """Side (frame pixels) of the search window around the belief when the target is locked."""
         return context_side(self._size[0], self._size[1], self.context) * self.spec.search_size / self.spec.exemplar_size
@@ -603,6 +619,7 @@ class Bobby2Tracker:
         t3 = self._timer()
 
         obj = objectness_of(outs[0], self.name)
+        self.last_refusal = ""
         relocking = self._lost > 0
         self._last_map = None
         widened = relocking and self._lost > p.redetect_patience and not confirming  # window off the last position
@@ -638,6 +655,7 @@ class Bobby2Tracker:
                 colours=(lambda: self.colour.check(frame, cand).passed) if p.colour_gate else None,
             )
             present, reason = verdict.accept, verdict.reason
+            self.last_refusal = reason
             if verdict.pending:
                 shown = cand
             self._look_side = side / 2.0 if shown is not None else 0.0
@@ -694,6 +712,7 @@ class Bobby2Tracker:
         Xw = self.wide.spec.search_size
         if self.params.colour_gate and not self.colour.check(frame, self._at_belief_size(center, w_prop.cx, w_prop.cy, Xw, w_scale)[2]).passed:
             log.debug("%s: frame %d wide look found colours of the surround, not the target", self.name, self._frame)
+            self.last_refusal = "wide look: colours of the surround, not the target"
             return False, obj, prop, scale, X, side
         return True, w_obj, w_prop, w_scale, Xw, side * self.wide.ratio
 
