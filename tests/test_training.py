@@ -530,3 +530,31 @@ def test_ddp_two_process_torchrun_trains_a_few_steps(tmp_path: Path) -> None:
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr[-2000:]
     assert (out / "last.pt").is_file() and (out / "work_rank1").is_dir()
+
+
+def test_scale_jitter_widens_the_target_sizes_the_scene_crops_show() -> None:
+    """SampleConfig.scale_jitter (`train --scale-jitter`): targets appear between 1/e^J and e^J of
+    their usual size in the scene crop; 0.7 reaches the half size a widened re-detection window shows."""
+    seqs = _tiny_synthetic(4)
+
+    def sizes(jitter: float) -> np.ndarray:
+        builder = RoundBuilder(seqs, [], lambda b: b, SampleConfig(scale_jitter=jitter, background_pool=8))  # type: ignore[arg-type]
+        _, _, _, boxes, present = builder.plan(200, seed=3)
+        return np.asarray([max(x2 - x1, y2 - y1) for (x1, y1, x2, y2), p in zip(boxes, present, strict=True) if p])
+
+    narrow, wide = sizes(0.3), sizes(0.7)
+    assert len(narrow) > 50 and len(wide) > 50
+    spread = lambda s: float(np.quantile(s, 0.95) / np.quantile(s, 0.05))  # noqa: E731
+    assert spread(wide) > 1.5 * spread(narrow)
+    assert wide.min() < 0.8 * narrow.min()  # smaller than any the default shows
+
+
+def test_train_refuses_a_scale_jitter_out_of_range_in_one_line(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "app.cli", "train", "--config", "pi", "--data", str(tmp_path), "--out", str(tmp_path / "run"),
+         "--scale-jitter", "3"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode == 2
+    errors = [line for line in out.stderr.splitlines() if "ERROR" in line or "error" in line]
+    assert len(errors) == 1 and "--scale-jitter" in errors[0]

@@ -46,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pi: which part of NanoTrack's head --head-lr-scale trains: all, or cls (the box tower stays frozen)")
     parser.add_argument("--paste-prob", type=float, default=None,
                         help="pi: share of scene crops with another clip's target pasted in as a look-alike, 0..1 (default 0)")
+    parser.add_argument("--scale-jitter", type=float, default=None,
+                        help="pi: scene crops zoomed by exp(U(-J, J)), so targets appear 1/e^J..e^J of their usual size "
+                        "in the crop (default 0.3; 0.7 also shows them as small as a widened re-detection window does)")
     parser.add_argument("--hold-out", default=None, metavar="NAMES",
                         help="comma-separated training clips this run leaves out, to check on afterwards (e.g. otb_Bolt,group1_3)")
     parser.add_argument("--search-size", type=int, default=None, help="pi: scene crop side in pixels (default 255)")
@@ -101,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
             if not 0.0 <= args.paste_prob <= 1.0:
                 raise TrainingError(f"--paste-prob must be within 0..1, got {args.paste_prob}")
             cfg = dataclasses.replace(cfg, samples=dataclasses.replace(cfg.samples, paste_prob=args.paste_prob))
+        if args.scale_jitter is not None:
+            if not 0.0 <= args.scale_jitter <= 1.5:
+                raise TrainingError(f"--scale-jitter must be within 0..1.5, got {args.scale_jitter}")
+            cfg = dataclasses.replace(cfg, samples=dataclasses.replace(cfg.samples, scale_jitter=args.scale_jitter))
         result = train(cfg, data, args.extra, args.out, init=args.init, resume=args.resume, progress=not args.no_progress)
     except TrainingError as exc:
         log.error("%s", exc)
