@@ -31,20 +31,14 @@ goes") did not win it on dev without losing TNR or adding wrong frames.
 from __future__ import annotations
 
 import argparse
-import json
-import logging
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, fields
-from pathlib import Path
+from dataclasses import dataclass, fields
 
 import numpy as np
 
-from tracker.base import TrackerError, TrackerUnavailable
-from tracker.datasets import DatasetError
+from tracker import dev_measure
 from tracker.datasets import Sequence as Clip
-
-log = logging.getLogger(__name__)
 
 #: The gate's reasons (RelockGate.check, the wide look) by the words they start with.
 _REFUSALS = (("implausible", "motion"), ("colours", "colour"), ("wide look", "colour"), ("appearance", "appearance"))
@@ -123,19 +117,11 @@ def measure(
     progress: Callable[[str], None] | None = None,
 ) -> list[AbsenceCauses]:
     """Counts per video over the starts of `variants` (tracker/robust/variants.py names)."""
-    from tracker.robust.protocol import plan_starts
-    from tracker.robust.variants import parse_variants
-
-    starts, _ = plan_starts(clips, parse_variants(variants))
-    rows = []
-    for clip in clips:
-        total = AbsenceCauses(clip.name)
-        for st in starts[clip.name]:
-            total = total + count_run(build(), clip, st.index, st.box)
-        rows.append(total)
+    def said(row: AbsenceCauses) -> None:
         if progress is not None:
-            progress(f"{clip.name}: TPR {total.tpr:.3f}, {total.absent_called} present frames called absent")
-    return rows
+            progress(f"{row.video}: TPR {row.tpr:.3f}, {row.absent_called} present frames called absent")
+
+    return dev_measure.measure(build, clips, variants, AbsenceCauses, count_run, said)
 
 
 _COLUMNS = ("present", "absent_called", "refused_motion", "refused_colour", "refused_appearance", "confirming",
@@ -166,33 +152,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "window, the window elsewhere) and how often a window on the target would have found it.",
         epilog="example: python -m tracker.absence_causes --dataset ../shared/data/sot --split dev --variants quick",
     )
-    parser.add_argument("--dataset", type=Path, action="append", required=True, metavar="DIR",
-                        help="GOT-10k-layout folder (repeatable)")
-    parser.add_argument("--split", default="dev", choices=("train", "validation", "dev"),
-                        help="part of the fixed split (never a test set: this measurement informs a design choice)")
-    parser.add_argument("--variants", default="quick", help="robust-protocol starts (default quick: 7 a video)")
-    parser.add_argument("--tracker", default="bobby2", choices=("bobby2", "bobby2-int8"), help="shipped model (default bobby2)")
-    parser.add_argument("--report", type=Path, help="also write the counts as JSON here")
+    dev_measure.add_arguments(parser, variants="quick")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    from tracker.datasets import open_dataset
-    from tracker.eval_cli import in_split
-    from tracker.registry import build_tracker
-    from tracker.robust.variants import VariantError
-
-    try:
-        clips = in_split([c for root in args.dataset for c in open_dataset(root, None)], args.split)
-        build_tracker(args.tracker)  # fail early on a missing model
-        rows = measure(lambda: build_tracker(args.tracker), clips, args.variants,
-                       progress=lambda line: print(line, file=sys.stderr))
-    except (DatasetError, TrackerUnavailable, TrackerError, VariantError) as exc:
-        print(f"absence_causes: {exc}", file=sys.stderr)
-        return 2
-    print(format_table(rows))
-    if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps([asdict(r) for r in rows], indent=2) + "\n", encoding="utf-8")
-    return 0
+    return dev_measure.run(
+        args, "absence_causes",
+        lambda build, clips, variants: measure(build, clips, variants, progress=lambda line: print(line, file=sys.stderr)),
+        format_table,
+    )
 
 
 if __name__ == "__main__":

@@ -23,20 +23,15 @@ grows over the neighbouring runners, then follows them), not by the argmax hoppi
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.base import TrackerError, TrackerUnavailable
-from tracker.datasets import DatasetError
+from tracker import dev_measure
 from tracker.datasets import Sequence as Clip
 from tracker.metrics import iou as _ious
-
-log = logging.getLogger(__name__)
 
 #: A chosen box this far off the ground truth has left the target.
 OFF_IOU = 0.1
@@ -61,7 +56,8 @@ class CandidateCounts:
     missed: int
 
     def __add__(self, other: CandidateCounts) -> CandidateCounts:
-        return CandidateCounts("all", self.runs + other.runs, self.frames + other.frames, self.multi + other.multi,
+        name = self.video if self.video == other.video else "all"
+        return CandidateCounts(name, self.runs + other.runs, self.frames + other.frames, self.multi + other.multi,
                                self.off + other.off, self.missed + other.missed)
 
 
@@ -91,19 +87,14 @@ def measure(
     progress: Callable[[str], None] | None = None,
 ) -> list[CandidateCounts]:
     """Counts per video over the starts of `variants` (tracker/robust/variants.py names)."""
-    from tracker.robust.protocol import plan_starts
-    from tracker.robust.variants import parse_variants
-
-    starts, _ = plan_starts(clips, parse_variants(variants))
-    rows = []
-    for clip in clips:
-        total = CandidateCounts(clip.name, 0, 0, 0, 0, 0)
-        for st in starts[clip.name]:
-            total = total + count_run(build(), clip, st.index, st.box, floor)
-        rows.append(CandidateCounts(clip.name, total.runs, total.frames, total.multi, total.off, total.missed))
+    def said(row: CandidateCounts) -> None:
         if progress is not None:
-            progress(f"{clip.name}: {rows[-1]}")
-    return rows
+            progress(f"{row.video}: {row}")
+
+    return dev_measure.measure(
+        build, clips, variants, lambda name: CandidateCounts(name, 0, 0, 0, 0, 0),
+        lambda tracker, clip, index, box: count_run(tracker, clip, index, box, floor), said,
+    )
 
 
 def format_table(rows: Sequence[CandidateCounts]) -> str:
@@ -126,39 +117,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         "target was a candidate it did not choose (what associating candidates could win at most).",
         epilog="example: python -m tracker.candidates --dataset ../shared/data/sot --split dev --variants as-is,shift-u",
     )
-    parser.add_argument("--dataset", type=Path, action="append", required=True, metavar="DIR",
-                        help="GOT-10k-layout folder (repeatable)")
-    parser.add_argument("--split", default="dev", choices=("train", "validation", "dev"),
-                        help="part of the fixed split (never a test set: this measurement informs a design choice)")
-    parser.add_argument("--variants", default="as-is,shift-u,scale-1.1", help="robust-protocol starts (default as-is,shift-u,scale-1.1)")
-    parser.add_argument("--tracker", default="bobby2", choices=("bobby2", "bobby2-int8"), help="shipped model (default bobby2)")
+    dev_measure.add_arguments(parser, variants="as-is,shift-u,scale-1.1")
     parser.add_argument("--floor", type=float, default=0.3, help="smallest raw map score of a candidate, 0..1 (default 0.3)")
-    parser.add_argument("--report", type=Path, help="also write the counts as JSON here")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if not 0.0 <= args.floor <= 1.0:
         print(f"--floor must be within 0..1, got {args.floor}", file=sys.stderr)
         return 2
-    from tracker.datasets import open_dataset
-    from tracker.eval_cli import in_split
-    from tracker.registry import build_tracker
-    from tracker.robust.variants import VariantError
-
-    try:
-        clips = in_split([c for root in args.dataset for c in open_dataset(root, None)], args.split)
-        build_tracker(args.tracker)  # fail early on a missing model
-        rows = measure(lambda: build_tracker(args.tracker), clips, args.variants, args.floor,
-                       progress=lambda line: print(line, file=sys.stderr))
-    except (DatasetError, TrackerUnavailable, TrackerError, VariantError) as exc:
-        print(f"candidates: {exc}", file=sys.stderr)
-        return 2
-    print(format_table(rows))
-    if args.report is not None:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        import json
-
-        args.report.write_text(json.dumps([asdict(r) for r in rows], indent=2) + "\n", encoding="utf-8")
-    return 0
+    return dev_measure.run(
+        args, "candidates",
+        lambda build, clips, variants: measure(build, clips, variants, args.floor,
+                                               progress=lambda line: print(line, file=sys.stderr)),
+        format_table,
+    )
 
 
 if __name__ == "__main__":
