@@ -28,6 +28,7 @@ from tracker.bobby2 import MODELS_DIR
 from tracker.bobby2.selfcheck import (
     INT8_TOLERANCE,
     SelfCheckError,
+    add_wide_reference,
     check_model,
     reference_path,
     write_reference,
@@ -88,12 +89,45 @@ def test_a_corrupted_int8_scale_is_caught_and_fp32_runs_instead(models: Path) ->
 
 
 def test_a_corrupted_int8_wide_graph_is_caught_by_name(models: Path) -> None:
-    """The wide-look graph is checked too (against the fp32 wide graph run here): the same damage
-    in it alone turns int8 off, and the reason names the wide graph."""
+    """The wide-look graph is checked too (against the fp32 wide graph's stored outputs): the same
+    damage in it alone turns int8 off, and the reason names the wide graph."""
     _scale(models.with_name("bobby2_pi-int8.wide.onnx"), "/bbox_pred/bbox_pred.0/Conv_output_0_scale", 0.25)
     verdict = check_model(models.with_name("bobby2_pi-int8"))
     assert not verdict.ok and "wide graph: box branch" in verdict.reason and verdict.loc > 0.5, verdict.reason
     assert "wide graph" not in check_model(INT8).reason  # the shipped one passes
+
+
+def test_a_damaged_fp32_wide_graph_is_refused_by_name(models: Path) -> None:
+    """The fp32 wide graph is held to its stored outputs like the track graph: a runtime that computes
+    something else there is refused before it follows."""
+    path = models.with_name("bobby2_pi.wide.onnx")
+    model = onnx.load(str(path))
+    inits = {i.name for i in model.graph.initializer}
+    first = next(n.input[1] for n in model.graph.node if n.op_type == "Conv" and n.input[1] in inits)
+    _scale(path, first, 1.5)
+    verdict = check_model(models)
+    assert not verdict.ok and "wide graph:" in verdict.reason, verdict.reason
+    checked = checked_tracker(AppConfig().with_value("tracker.model", str(models)))
+    assert checked.refusal is not None and "wide graph" in checked.refusal
+
+
+def test_a_reference_without_the_wide_outputs_still_checks_int8_wide_live(models: Path) -> None:
+    """An export whose reference predates the wide keys: int8's wide graph is judged against the fp32
+    wide graph run here, as before; `add_wide_reference` then adds the keys and leaves the rest as it was."""
+    ref = dict(np.load(reference_path(models)))
+    old = {k: v for k, v in ref.items() if not k.startswith("wide_")}
+    assert len(old) < len(ref)  # the shipped reference has them
+    np.savez_compressed(reference_path(models), **old)
+    assert check_model(models.with_name("bobby2_pi-int8")).ok
+    _scale(models.with_name("bobby2_pi-int8.wide.onnx"), "/bbox_pred/bbox_pred.0/Conv_output_0_scale", 0.25)
+    assert "wide graph: box branch" in check_model(models.with_name("bobby2_pi-int8")).reason
+    add_wide_reference(models)
+    again = dict(np.load(reference_path(models)))
+    assert sorted(again) == sorted(ref)
+    for key, value in old.items():
+        np.testing.assert_array_equal(again[key], value)
+    for key in ("wide_obj", "wide_cls", "wide_loc"):
+        np.testing.assert_allclose(again[key], ref[key], rtol=1e-4, atol=1e-5)
 
 
 def test_damaged_fp32_is_refused_and_a_missing_reference_too(models: Path) -> None:
@@ -113,7 +147,7 @@ def test_the_reference_is_remade_from_the_graphs(models: Path) -> None:
     write_reference(models)
     after = dict(np.load(reference_path(models)))
     assert sorted(before) == sorted(after)
-    for key in ("obj", "cls", "loc"):
+    for key in ("obj", "cls", "loc", "wide_obj", "wide_cls", "wide_loc"):
         np.testing.assert_allclose(after[key], before[key], rtol=1e-4, atol=1e-5)
 
 
@@ -170,3 +204,17 @@ def test_the_service_refuses_to_follow_a_damaged_model_and_says_why(refusing: tu
         service.pipeline.step()
     assert service.pipeline.state.value == "IDLE" and not rig.copter.setpoints()  # type: ignore[attr-defined]
     sub.undeclare()
+
+
+def test_resize_wide_stores_the_wide_graphs_reference(models: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`python -m tracker.training.resize --wide` rewrites the wide graph and adds its outputs to the
+    export's reference, so the next self-check holds the new graph to them."""
+    from tracker.training.resize import main as resize_main
+
+    ref = dict(np.load(reference_path(models)))
+    np.savez_compressed(reference_path(models), **{k: v for k, v in ref.items() if not k.startswith("wide_")})
+    assert resize_main(["--model", str(models), "--wide"]) == 0
+    assert "with the wide graph's outputs" in capsys.readouterr().out
+    again = dict(np.load(reference_path(models)))
+    np.testing.assert_allclose(again["wide_loc"], ref["wide_loc"], rtol=1e-4, atol=1e-5)
+    assert check_model(models).ok

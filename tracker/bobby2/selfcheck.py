@@ -13,6 +13,12 @@ an export use the fp32 one), written by ``tu3-follow export`` (`write_reference`
 person in red walking on grass; no research data), made by ``python -m sim_harness.selfcheck_crops``.
 On those crops the broken u8s8 graphs showed the same 12.5 % box shrink as on real footage.
 
+The wide-look graph (``<stem>.wide.onnx``) is judged the same way: its fp32 outputs on the same crops
+are stored in the reference as ``wide_obj``/``wide_cls``/``wide_loc`` (`add_wide_reference`, run by
+``python -m tracker.training.resize --wide``), so neither graph needs the fp32 wide graph run at
+start-up. A reference made before those keys existed still checks the int8 wide graph against the
+fp32 wide graph run live, as before.
+
 Tolerances (`FP32_TOLERANCE`, `INT8_TOLERANCE`) and why they are where they are:
 
 - fp32 must match the stored fp32 outputs to 1e-3 (relative L1 of the cls map and of the box branch, |Δ|
@@ -32,6 +38,7 @@ import hashlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -150,19 +157,44 @@ def _crops(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
     return z, x, hashlib.sha256(z.tobytes() + x.tobytes()).hexdigest()
 
 
+_WIDE = "wide_"  # key prefix of the wide graph's outputs in the reference file
+
+
+def _arrays(outs: list[list[np.ndarray]], prefix: str = "") -> dict[str, np.ndarray]:
+    return {f"{prefix}{k}": np.stack([o[i] for o in outs]) for i, k in enumerate(("obj", "cls", "loc"))}
+
+
 def write_reference(stem: Path, crops: Path = CROPS_FILE) -> Path:
-    """Run the fp32 graphs at `stem` on `crops`; store their outputs (and the crops' hash) in `reference_path(stem)`."""
+    """Run the fp32 graphs at `stem` on `crops`; store their outputs (and the crops' hash) in
+    `reference_path(stem)`, the wide graph's too when the export has one."""
     z, x, digest = _crops(crops)
     _, outs = _run(stem, z, x)
+    arrays = _arrays(outs)
+    if wide_path(stem).is_file():
+        arrays.update(_arrays(_run(stem, z, x, wide_path(stem))[1], _WIDE))
     out = reference_path(stem)
-    np.savez_compressed(
-        out,
-        crops_sha256=np.array(digest),
-        obj=np.stack([o[0] for o in outs]),
-        cls=np.stack([o[1] for o in outs]),
-        loc=np.stack([o[2] for o in outs]),
-    )
+    stored: dict[str, Any] = {"crops_sha256": np.array(digest), **arrays}
+    np.savez_compressed(out, **stored)
     return out
+
+
+def add_wide_reference(stem: Path, crops: Path = CROPS_FILE) -> Path:
+    """Add the fp32 wide graph's outputs to the existing reference of `stem` (the track graph's stay
+    as they are): what ``resize --wide`` runs after writing ``<stem>.wide.onnx``."""
+    ref_path = reference_path(stem)
+    fp32 = fp32_stem(stem)
+    try:
+        ref = dict(np.load(ref_path))
+    except (OSError, ValueError) as exc:
+        raise SelfCheckError(f"self-check reference {ref_path}: {exc} (made by `tu3-follow export`)") from exc
+    z, x, digest = _crops(crops)
+    if str(ref.get("crops_sha256")) != digest:
+        raise SelfCheckError(f"self-check reference {ref_path} was made from other crops than {crops}; re-export the model")
+    if not wide_path(fp32).is_file():
+        raise SelfCheckError(f"{wide_path(fp32)} is missing")
+    ref.update(_arrays(_run(fp32, z, x, wide_path(fp32))[1], _WIDE))
+    np.savez_compressed(ref_path, **ref)
+    return ref_path
 
 
 def check_model(stem: Path, crops: Path = CROPS_FILE) -> SelfCheck:
@@ -172,7 +204,7 @@ def check_model(stem: Path, crops: Path = CROPS_FILE) -> SelfCheck:
     """
     ref_path = reference_path(stem)
     try:
-        ref = np.load(ref_path)
+        ref = dict(np.load(ref_path))
         digest, r_obj, r_cls, r_loc = (ref[k] for k in ("crops_sha256", "obj", "cls", "loc"))
     except (OSError, KeyError, ValueError) as exc:
         raise SelfCheckError(
@@ -187,12 +219,18 @@ def check_model(stem: Path, crops: Path = CROPS_FILE) -> SelfCheck:
     tol = INT8_TOLERANCE if spec.quantized else FP32_TOLERANCE
     loc, cls, obj, moved, bad = _judge(outs, [[o, c, lo] for o, c, lo in zip(r_obj, r_cls, r_loc, strict=True)], tol, "")
     fp32 = fp32_stem(stem)
-    if spec.quantized and wide_path(stem).is_file() and wide_path(fp32).is_file():
-        # The int8 wide-look graph, against the fp32 wide graph run here on the same crops (resized to
-        # its search size): fp32 on this CPU is what the check above holds to 1e-3 of the export's.
-        _, w_int8 = _run(stem, z, x, wide_path(stem))
-        _, w_fp32 = _run(fp32, z, x, wide_path(fp32))
-        w = _judge(w_int8, w_fp32, tol, "wide graph: ")
+    w_refs: list[list[np.ndarray]] | None = None
+    if wide_path(stem).is_file() and f"{_WIDE}loc" in ref:
+        w_refs = [list(t) for t in zip(ref[f"{_WIDE}obj"], ref[f"{_WIDE}cls"], ref[f"{_WIDE}loc"], strict=True)]
+    elif spec.quantized and wide_path(stem).is_file() and wide_path(fp32).is_file():
+        # An older reference without the wide graph's outputs: the fp32 wide graph run here on the same
+        # crops stands in (fp32 on this CPU is what the check above holds to 1e-3 of the export's).
+        w_refs = _run(fp32, z, x, wide_path(fp32))[1]
+    if w_refs is not None:
+        _, w_outs = _run(stem, z, x, wide_path(stem))
+        if len(w_outs) != len(w_refs) or w_outs[0][2].shape != w_refs[0][2].shape:
+            raise SelfCheckError(f"self-check reference {ref_path} does not fit {wide_path(stem)}; re-run resize --wide")
+        w = _judge(w_outs, w_refs, tol, "wide graph: ")
         loc, cls, obj, moved = max(loc, w[0]), max(cls, w[1]), max(obj, w[2]), moved or w[3]
         bad += w[4]
     return SelfCheck(str(stem), spec.quantized, not bad, "; ".join(bad) or "within tolerance", loc, cls, obj, moved)

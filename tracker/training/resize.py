@@ -131,6 +131,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.wide:
             for path in write_wide(args.model, size, args.calib):
                 print(f"wrote {path}")
+            from tracker.bobby2.selfcheck import SelfCheckError, add_wide_reference, reference_path
+
+            if reference_path(args.model).is_file():
+                try:
+                    print(f"self-check reference: {add_wide_reference(args.model)} (with the wide graph's outputs)")
+                except SelfCheckError as exc:
+                    print(f"resize: {exc}", file=sys.stderr)
+                    return 2
             return 0
         spec = resize_model(args.model, size, args.out, beta=args.beta)
     except (ResizeError, OSError) as exc:
