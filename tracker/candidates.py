@@ -66,11 +66,15 @@ def count_run(tracker: object, clip: Clip, index: int, box: tuple[float, float, 
 
     `tracker` is a `Bobby2Tracker` (it has `map_candidates`); the frames counted are those it tracked
     in the normal window while locked and where the target is annotated present."""
-    tracker.init(clip.read_frame(index), box)  # type: ignore[attr-defined]
+    from tracker.bobby2.runtime import Bobby2Tracker
+
+    if not isinstance(tracker, Bobby2Tracker):
+        raise TypeError(f"map candidates are read off a Bobby2Tracker, not {type(tracker).__name__}")
+    tracker.init(clip.read_frame(index), box)
     frames = multi = off = missed = 0
     for f in range(index + 1, len(clip)):
-        result = tracker.update(clip.read_frame(f))  # type: ignore[attr-defined]
-        cands = tracker.map_candidates(floor)  # type: ignore[attr-defined]
+        result = tracker.update(clip.read_frame(f))
+        cands = tracker.map_candidates(floor)
         gt = clip.boxes[f]
         if not cands or clip.absent[f] or not np.isfinite(gt).all():
             continue
