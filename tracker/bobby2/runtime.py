@@ -575,8 +575,11 @@ class Bobby2Tracker:
         changes no tracking state (it reuses the search crop's buffer, which every update cuts anew).
         What tracker/absence_causes.py asks of a window placed on the ground truth."""
         self._x.cut(frame, center, side, self._pad)
-        outs = self._track.run(self._out_names, {"x": self._x.to_tensor(), "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask})
-        return objectness_of(outs[0], self.name)
+        return objectness_of(self._run_track(self._x.to_tensor())[0], self.name)
+
+    def _run_track(self, xin: np.ndarray) -> list[np.ndarray]:
+        """The track graph on search tensor `xin` with the buffer as it is: [obj, cls, loc] (map head)."""
+        return list(self._track.run(self._out_names, {"x": xin, "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask}))
 
     def _normal_side(self) -> float:
         """Side (frame pixels) of the search window around the belief when the target is locked."""
@@ -615,7 +618,7 @@ class Bobby2Tracker:
         t1 = self._timer()
         xin = self._x.to_tensor()
         t2 = self._timer()
-        outs = self._track.run(self._out_names, {"x": xin, "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask})
+        outs = self._run_track(xin)
         t3 = self._timer()
 
         obj = objectness_of(outs[0], self.name)
