@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
+from conftest import shared_path
 from loopback import free_port
 from onnx import numpy_helper
 from test_safety import make_rig
@@ -211,6 +212,7 @@ def test_resize_wide_stores_the_wide_graphs_reference(models: Path, capsys: pyte
     export's reference, so the next self-check holds the new graph to them."""
     from tracker.training.resize import main as resize_main
 
+    shared_path("peers", "nanotrack", "v2", "pytorch", "nanotrackv2.pth")  # resize rebuilds from NanoTrack's weights
     ref = dict(np.load(reference_path(models)))
     np.savez_compressed(reference_path(models), **{k: v for k, v in ref.items() if not k.startswith("wide_")})
     assert resize_main(["--model", str(models), "--wide"]) == 0
@@ -218,3 +220,14 @@ def test_resize_wide_stores_the_wide_graphs_reference(models: Path, capsys: pyte
     again = dict(np.load(reference_path(models)))
     np.testing.assert_allclose(again["wide_loc"], ref["wide_loc"], rtol=1e-4, atol=1e-5)
     assert check_model(models).ok
+
+
+def test_resize_without_nanotracks_weights_says_so_in_one_line(
+    models: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from tracker.training.resize import main as resize_main
+
+    monkeypatch.setenv("TU3_NANOTRACK_DIR", str(tmp_path / "no-nanotrack"))
+    assert resize_main(["--model", str(models), "--wide"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("resize:") and "nanotrackv2.pth" in err[0]

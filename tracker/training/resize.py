@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from tracker.model_io import ModelSpec, model_paths, read_metadata
+from tracker.training import TrainingError
 
 
 class ResizeError(Exception):
@@ -141,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
                     return 2
             return 0
         spec = resize_model(args.model, size, args.out, beta=args.beta)
-    except (ResizeError, OSError) as exc:
+    except (ResizeError, TrainingError, OSError) as exc:  # TrainingError: NanoTrack's checkpoint missing or unreadable
         print(f"resize: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {args.out} (search {spec.search_size} px, score map {spec.score_size}, beta {spec.beta})")
