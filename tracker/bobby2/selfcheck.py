@@ -160,8 +160,35 @@ def _crops(path: Path) -> tuple[np.ndarray, np.ndarray, str]:
 _WIDE = "wide_"  # key prefix of the wide graph's outputs in the reference file
 
 
+_OUTPUTS = ("obj", "cls", "loc")
+
+
 def _arrays(outs: list[list[np.ndarray]], prefix: str = "") -> dict[str, np.ndarray]:
-    return {f"{prefix}{k}": np.stack([o[i] for o in outs]) for i, k in enumerate(("obj", "cls", "loc"))}
+    """[[obj, cls, loc] per crop] -> the reference file's arrays, keys `prefix` + output name."""
+    return {f"{prefix}{k}": np.stack([o[i] for o in outs]) for i, k in enumerate(_OUTPUTS)}
+
+
+def _refs(ref: dict[str, Any], prefix: str = "") -> list[list[np.ndarray]]:
+    """The inverse of `_arrays`: [[obj, cls, loc] per crop] from the reference file's arrays."""
+    return [list(t) for t in zip(*(ref[f"{prefix}{k}"] for k in _OUTPUTS), strict=True)]
+
+
+def _load_reference(stem: Path, crops: Path) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    """(reference arrays, z crops, x crops) of `stem`, the reference checked to be made from `crops`."""
+    ref_path = reference_path(stem)
+    try:
+        ref = dict(np.load(ref_path))
+        missing = [f"no {k!r}" for k in ("crops_sha256", *_OUTPUTS) if k not in ref]
+    except (OSError, ValueError) as exc:
+        missing, ref = [str(exc)], {}
+    if missing:
+        raise SelfCheckError(
+            f"self-check reference {ref_path}: {', '.join(missing)} (made by `tu3-follow export`; see tracker/bobby2/selfcheck.py)"
+        )
+    z, x, have = _crops(crops)
+    if str(ref["crops_sha256"]) != have:
+        raise SelfCheckError(f"self-check reference {ref_path} was made from other crops than {crops}; re-export the model")
+    return ref, z, x
 
 
 def write_reference(stem: Path, crops: Path = CROPS_FILE) -> Path:
@@ -181,20 +208,13 @@ def write_reference(stem: Path, crops: Path = CROPS_FILE) -> Path:
 def add_wide_reference(stem: Path, crops: Path = CROPS_FILE) -> Path:
     """Add the fp32 wide graph's outputs to the existing reference of `stem` (the track graph's stay
     as they are): what ``resize --wide`` runs after writing ``<stem>.wide.onnx``."""
-    ref_path = reference_path(stem)
     fp32 = fp32_stem(stem)
-    try:
-        ref = dict(np.load(ref_path))
-    except (OSError, ValueError) as exc:
-        raise SelfCheckError(f"self-check reference {ref_path}: {exc} (made by `tu3-follow export`)") from exc
-    z, x, digest = _crops(crops)
-    if str(ref.get("crops_sha256")) != digest:
-        raise SelfCheckError(f"self-check reference {ref_path} was made from other crops than {crops}; re-export the model")
+    ref, z, x = _load_reference(stem, crops)
     if not wide_path(fp32).is_file():
         raise SelfCheckError(f"{wide_path(fp32)} is missing")
     ref.update(_arrays(_run(fp32, z, x, wide_path(fp32))[1], _WIDE))
-    np.savez_compressed(ref_path, **ref)
-    return ref_path
+    np.savez_compressed(reference_path(stem), **ref)
+    return reference_path(stem)
 
 
 def check_model(stem: Path, crops: Path = CROPS_FILE) -> SelfCheck:
@@ -202,38 +222,33 @@ def check_model(stem: Path, crops: Path = CROPS_FILE) -> SelfCheck:
 
     Raises SelfCheckError when it cannot run (no reference file, graphs that do not load).
     """
-    ref_path = reference_path(stem)
-    try:
-        ref = dict(np.load(ref_path))
-        digest, r_obj, r_cls, r_loc = (ref[k] for k in ("crops_sha256", "obj", "cls", "loc"))
-    except (OSError, KeyError, ValueError) as exc:
-        raise SelfCheckError(
-            f"self-check reference {ref_path}: {exc} (made by `tu3-follow export`; see tracker/bobby2/selfcheck.py)"
-        ) from exc
-    z, x, have = _crops(crops)
-    if str(digest) != have:
-        raise SelfCheckError(f"self-check reference {ref_path} was made from other crops than {crops}; re-export the model")
+    ref, z, x = _load_reference(stem, crops)
     spec, outs = _run(stem, z, x)
-    if len(outs) != len(r_loc) or outs[0][2].shape != r_loc[0].shape:
-        raise SelfCheckError(f"self-check reference {ref_path} does not fit {stem} (another model?); re-export it")
+    refs = _refs(ref)
+    _check_fit(outs, refs, stem, stem, "re-export it")
     tol = INT8_TOLERANCE if spec.quantized else FP32_TOLERANCE
-    loc, cls, obj, moved, bad = _judge(outs, [[o, c, lo] for o, c, lo in zip(r_obj, r_cls, r_loc, strict=True)], tol, "")
+    loc, cls, obj, moved, bad = _judge(outs, refs, tol, "")
     fp32 = fp32_stem(stem)
     w_refs: list[list[np.ndarray]] | None = None
     if wide_path(stem).is_file() and f"{_WIDE}loc" in ref:
-        w_refs = [list(t) for t in zip(ref[f"{_WIDE}obj"], ref[f"{_WIDE}cls"], ref[f"{_WIDE}loc"], strict=True)]
+        w_refs = _refs(ref, _WIDE)
     elif spec.quantized and wide_path(stem).is_file() and wide_path(fp32).is_file():
         # An older reference without the wide graph's outputs: the fp32 wide graph run here on the same
         # crops stands in (fp32 on this CPU is what the check above holds to 1e-3 of the export's).
         w_refs = _run(fp32, z, x, wide_path(fp32))[1]
     if w_refs is not None:
         _, w_outs = _run(stem, z, x, wide_path(stem))
-        if len(w_outs) != len(w_refs) or w_outs[0][2].shape != w_refs[0][2].shape:
-            raise SelfCheckError(f"self-check reference {ref_path} does not fit {wide_path(stem)}; re-run resize --wide")
+        _check_fit(w_outs, w_refs, stem, wide_path(stem), "re-run resize --wide")
         w = _judge(w_outs, w_refs, tol, "wide graph: ")
         loc, cls, obj, moved = max(loc, w[0]), max(cls, w[1]), max(obj, w[2]), moved or w[3]
         bad += w[4]
     return SelfCheck(str(stem), spec.quantized, not bad, "; ".join(bad) or "within tolerance", loc, cls, obj, moved)
+
+
+def _check_fit(outs: list[list[np.ndarray]], refs: list[list[np.ndarray]], stem: Path, graph: Path, remedy: str) -> None:
+    """The reference of `stem` holds as many crops as `graph` ran, with a box branch of the same shape."""
+    if len(outs) != len(refs) or outs[0][2].shape != refs[0][2].shape:
+        raise SelfCheckError(f"self-check reference {reference_path(stem)} does not fit {graph} (another model?); {remedy}")
 
 
 def _judge(
