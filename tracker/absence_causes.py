@@ -92,12 +92,11 @@ def count_run(tracker: object, clip: Clip, index: int, box: tuple[float, float, 
 
     if not isinstance(tracker, Bobby2Tracker):
         raise TypeError(f"absence causes are read off a Bobby2Tracker, not {type(tracker).__name__}")
-    t = tracker
-    t.init(clip.read_frame(index), box)
+    tracker.init(clip.read_frame(index), box)
     counts: dict[str, int] = {"runs": 1, "present": 0, "absent_called": 0, "findable": 0}
     for f in range(index + 1, len(clip)):
         frame = clip.read_frame(f)
-        result = t.update(frame)
+        result = tracker.update(frame)
         gt = clip.boxes[f]
         if clip.absent[f] or not np.isfinite(gt).all():
             continue
@@ -106,12 +105,12 @@ def count_run(tracker: object, clip: Clip, index: int, box: tuple[float, float, 
             continue
         counts["absent_called"] += 1
         gx, gy = float(gt[0] + gt[2] / 2.0), float(gt[1] + gt[3] / 2.0)
-        (cx, cy), half = t.search_center, t.search_side / 2.0
+        (cx, cy), half = tracker.search_center, tracker.search_side / 2.0
         inside = abs(gx - cx) <= half and abs(gy - cy) <= half
-        cause = cause_of(t.last_refusal, inside)
+        cause = cause_of(tracker.last_refusal, inside)
         counts[cause] = counts.get(cause, 0) + 1
         # the oracle look last: it reuses the search crop's buffer, which the next update cuts anew
-        if t.objectness_at(frame, (gx, gy), t.normal_side) >= t.params.presence_threshold:
+        if tracker.objectness_at(frame, (gx, gy), tracker.normal_side) >= tracker.params.presence_threshold:
             counts["findable"] += 1
     return AbsenceCauses(clip.name, **counts)
 
