@@ -7,6 +7,7 @@ import dataclasses
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -100,14 +101,14 @@ def run(args: argparse.Namespace) -> int:
         cfg = cfg.with_model(search_size=args.search_size, fusion=args.fusion)
         if args.hold_out:
             cfg = dataclasses.replace(cfg, hold_out=tuple(n.strip() for n in args.hold_out.split(",") if n.strip()))
-        if args.paste_prob is not None:
-            if not 0.0 <= args.paste_prob <= 1.0:
-                raise TrainingError(f"--paste-prob must be within 0..1, got {args.paste_prob}")
-            cfg = dataclasses.replace(cfg, samples=dataclasses.replace(cfg.samples, paste_prob=args.paste_prob))
-        if args.scale_jitter is not None:
-            if not 0.0 <= args.scale_jitter <= 1.5:
-                raise TrainingError(f"--scale-jitter must be within 0..1.5, got {args.scale_jitter}")
-            cfg = dataclasses.replace(cfg, samples=dataclasses.replace(cfg.samples, scale_jitter=args.scale_jitter))
+        samples: dict[str, Any] = {}
+        for field, top in (("paste_prob", 1.0), ("scale_jitter", 1.5)):  # SampleConfig fields the CLI sets
+            value = getattr(args, field)
+            if value is not None:
+                if not 0.0 <= value <= top:
+                    raise TrainingError(f"--{field.replace('_', '-')} must be within 0..{top:g}, got {value}")
+                samples[field] = value
+        cfg = dataclasses.replace(cfg, samples=dataclasses.replace(cfg.samples, **samples))
         result = train(cfg, data, args.extra, args.out, init=args.init, resume=args.resume, progress=not args.no_progress)
     except TrainingError as exc:
         log.error("%s", exc)
