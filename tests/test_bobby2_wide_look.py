@@ -85,7 +85,7 @@ def test_the_wide_graph_is_the_track_graph_at_255_px() -> None:
     assert tracker.wide.spec.search_size == 255 and tracker.spec.search_size == 191
     frame = _with_target(_field(0), 231, 162)
     tracker.init(frame, (231.0, 162.0, 18.0, 36.0))
-    normal_side = tracker._normal_side()
+    normal_side = tracker.normal_side
     # The same scene through both graphs, each at its own window: same weights, same scale, so both
     # find the target on its own pixels and agree on how sure they are.
     w_obj, w_prop, w_scale = tracker.wide.look(frame, (240.0, 180.0), normal_side, tracker._pad, tracker.buffer, tracker._size)

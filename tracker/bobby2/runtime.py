@@ -538,7 +538,7 @@ class Bobby2Tracker:
         """Centre and side (frame pixels) of this frame's search crop."""
         p, spec = self.params, self.spec
         w, h = self._size
-        side = self._normal_side()
+        side = self.normal_side
         center = self._center
         if self._lost > 0 and self.gate.candidate is not None:
             # Look again, closer, at the detection being confirmed: half the window it was seen in,
@@ -565,10 +565,6 @@ class Bobby2Tracker:
                 center = grid[self._scan % len(grid)]
         return center, side
 
-    @property
-    def normal_side(self) -> float:
-        """Side (frame pixels) of the search window around the belief when the target is locked."""
-        return self._normal_side()
 
     def objectness_at(self, frame: np.ndarray, center: tuple[float, float], side: float) -> float:
         """Objectness of a search window of `side` at `center`, with the buffer as it is: a look that
@@ -579,9 +575,11 @@ class Bobby2Tracker:
 
     def _run_track(self, xin: np.ndarray) -> list[np.ndarray]:
         """The track graph on search tensor `xin` with the buffer as it is: [obj, cls, loc] (map head)."""
-        return list(self._track.run(self._out_names, {"x": xin, "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask}))
+        outs: list[np.ndarray] = self._track.run(self._out_names, {"x": xin, "zbuf": self.buffer.zbuf, "zmask": self.buffer.zmask})
+        return outs
 
-    def _normal_side(self) -> float:
+    @property
+    def normal_side(self) -> float:
         """Side (frame pixels) of the search window around the belief when the target is locked."""
         return context_side(self._size[0], self._size[1], self.context) * self.spec.search_size / self.spec.exemplar_size
 
@@ -612,7 +610,7 @@ class Bobby2Tracker:
         t0 = self._timer()
         confirming = self._lost > 0 and self.gate.candidate is not None  # window centred on a candidate
         center, side = self._search_window(W, H)
-        normal_side = self._normal_side()
+        normal_side = self.normal_side
         self.search_center, self.search_side = center, side
         scale = self._x.cut(frame, center, side, self._pad)
         t1 = self._timer()
