@@ -63,13 +63,16 @@ class SlowClients:
 
 
 def _wait_slots(ui: GcsUi, general: int, reserve: int) -> None:
+    """Until the slow clients hold `general` general slots and have taken `reserve` reserve slots. A
+    reserve slot is reaped 1 s after it was taken, so one already reaped counts as taken: on a loaded
+    machine the poll can miss the second in which it was held."""
     httpd: Any = ui._httpd  # noqa: SLF001 - the test reads the server's own slot count
     for _ in range(500):
         used = httpd.slots.in_use()
-        if used[GENERAL] >= general and used[RESERVE] >= reserve:
+        if used[GENERAL] >= general and used[RESERVE] + httpd.reaped >= reserve:
             return
         threading.Event().wait(0.02)
-    raise AssertionError(f"the slow clients never held the slots: {httpd.slots.in_use()}")
+    raise AssertionError(f"the slow clients never held the slots: {httpd.slots.in_use()}, reaped {httpd.reaped}")
 
 
 def press_stop(ui: GcsUi, session: str, tries: int = 40) -> tuple[int, dict[str, Any], int]:
