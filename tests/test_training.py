@@ -549,12 +549,33 @@ def test_scale_jitter_widens_the_target_sizes_the_scene_crops_show() -> None:
     assert wide.min() < 0.8 * narrow.min()  # smaller than any the default shows
 
 
-def test_train_refuses_a_scale_jitter_out_of_range_in_one_line(tmp_path: Path) -> None:
+def test_shift_sigma_places_targets_out_to_the_window_edge() -> None:
+    """SampleConfig.shift_sigma (`train --shift-sigma`): the default 0.12 keeps a positive scene crop's
+    target within 0.3 of the side from its centre; 0.2 reaches the edge (0.5), where a small fast target
+    is when the tracker's window falls behind it."""
+    seqs = _tiny_synthetic(4)
+
+    def offsets(sigma: float) -> np.ndarray:
+        cfg = SampleConfig(shift_sigma=sigma, background_pool=8)
+        builder = RoundBuilder(seqs, [], lambda b: b, cfg)  # type: ignore[arg-type]
+        _, _, _, boxes, present = builder.plan(200, seed=3)
+        half = cfg.search_size / 2.0
+        return np.asarray([max(abs((x1 + x2) / 2 - half), abs((y1 + y2) / 2 - half)) / cfg.search_size
+                           for (x1, y1, x2, y2), p in zip(boxes, present, strict=True) if p])
+
+    default, wide = offsets(0.12), offsets(0.2)
+    assert len(default) > 50 and len(wide) > 50
+    assert default.max() <= 0.3 + 1e-6
+    assert wide.max() > 0.35 and float(np.mean(wide > 0.3)) > 0.02
+
+
+@pytest.mark.parametrize(("flag", "value"), [("--scale-jitter", "3"), ("--shift-sigma", "0.9")])
+def test_train_refuses_a_sample_setting_out_of_range_in_one_line(tmp_path: Path, flag: str, value: str) -> None:
     out = subprocess.run(
         [sys.executable, "-m", "app.cli", "train", "--config", "pi", "--data", str(tmp_path), "--out", str(tmp_path / "run"),
-         "--scale-jitter", "3"],
+         flag, value],
         capture_output=True, text=True, timeout=120,
     )
     assert out.returncode == 2
     errors = [line for line in out.stderr.splitlines() if "ERROR" in line or "error" in line]
-    assert len(errors) == 1 and "--scale-jitter" in errors[0]
+    assert len(errors) == 1 and flag in errors[0]

@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scale-jitter", type=float, default=None,
                         help="pi: scene crops zoomed by exp(U(-J, J)), so targets appear 1/e^J..e^J of their usual size "
                         "in the crop (default 0.3; 0.7 also shows them as small as a widened re-detection window does)")
+    parser.add_argument("--shift-sigma", type=float, default=None,
+                        help="pi: scene-crop shift, a normal of this fraction of the search side clipped at 2.5 sigma "
+                        "(default 0.12: targets within 0.3 of the side from the centre; 0.2 reaches the window's edge)")
     parser.add_argument("--hold-out", default=None, metavar="NAMES",
                         help="comma-separated training clips this run leaves out, to check on afterwards (e.g. otb_Bolt,group1_3)")
     parser.add_argument("--search-size", type=int, default=None, help="pi: scene crop side in pixels (default 255)")
@@ -102,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         if args.hold_out:
             cfg = dataclasses.replace(cfg, hold_out=tuple(n.strip() for n in args.hold_out.split(",") if n.strip()))
         samples: dict[str, Any] = {}
-        for field, top in (("paste_prob", 1.0), ("scale_jitter", 1.5)):  # SampleConfig fields the CLI sets
+        for field, top in (("paste_prob", 1.0), ("scale_jitter", 1.5), ("shift_sigma", 0.4)):  # SampleConfig fields the CLI sets
             value = getattr(args, field)
             if value is not None:
                 if not 0.0 <= value <= top:
