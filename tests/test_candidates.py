@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import shared_path
 
-from tracker.bobby2 import build_bobby2
+from tracker.bobby2 import Bobby2Params, build_bobby2
 from tracker.bobby2.postprocess import MapDecoder
 from tracker.candidates import CandidateCounts, count_run, format_table, iou, main
 from tracker.datasets import load_got10k_sequence
@@ -69,19 +69,24 @@ def test_counts_add_and_print() -> None:
 
 
 def test_the_shipped_model_on_real_crossings() -> None:
-    """otb_Bolt from the first box shifted up by a tenth (the robust protocol's shift-u): the box slides
-    from Bolt onto the runners beside him while the map never shows him as a second candidate, so an
-    association of candidates has nothing to choose from; the counts say that."""
+    """otb_Bolt from the first box shifted up by a tenth (the robust protocol's shift-u). With
+    NanoTrack's cosine-window weight (0.455, shipped until 22 Dec) the box slides from Bolt onto the
+    runners beside him while the map never shows him as a second candidate, so an association of
+    candidates has nothing to choose from; the counts say that. With the shipped weight (0.2) the box
+    is not pulled back onto the runners and stays on Bolt."""
     clip = load_got10k_sequence(shared_path("data", "sot_extra", "otb_Bolt")).head(120)
     x, y, w, h = (float(v) for v in clip.boxes[0])
-    tracker = build_bobby2("bobby2")
-    counts = count_run(tracker, clip, 0, (x, y - 0.1 * h, w, h), floor=0.3)
+    start = (x, y - 0.1 * h, w, h)
+    before = build_bobby2("bobby2", params=Bobby2Params(window_influence=0.455))
+    counts = count_run(before, clip, 0, start, floor=0.3)
     assert counts.frames > 100  # locked in the normal window on almost every frame
     assert counts.off >= 20  # the identity is lost: the box is off Bolt on the last third
     assert counts.missed == 0  # and Bolt was never a candidate it passed over
     assert counts.multi <= 0.05 * counts.frames
-    for box, raw in tracker.map_candidates(0.3):
+    for box, raw in before.map_candidates(0.3):
         assert 0.3 <= raw <= 1.0 and box[2] > 0 and box[3] > 0
+    shipped = count_run(build_bobby2("bobby2"), clip, 0, start, floor=0.3)
+    assert shipped.frames > 100 and shipped.off == 0
 
 
 def test_map_candidates_are_empty_while_the_target_is_lost() -> None:

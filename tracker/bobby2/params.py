@@ -155,8 +155,16 @@ class Bobby2Params:
     """Context factor c of the square crop; None = the model's value."""
     penalty_k: float = 0.15
     """Scale/aspect change penalty exp(-(r*s - 1) * k)."""
-    window_influence: float = 0.455
-    """Weight of the cosine (Hanning) window against the penalised score map."""
+    window_influence: float = 0.2
+    """Weight of the cosine (Hanning) window against the penalised score map. NanoTrack's 0.455 pulls
+    the box to the window's centre, and a small fast target runs out of a window only four of its
+    widths across (uav123_wakeboard3's 9x16-px rider: 12 px a frame in a 39-px window). Measured on the
+    33 dev videos, 7 quick starts each (AMD EPYC with VNNI), minus 0.455 in the same run: fp32 AO
+    +0.006 [+0.001, +0.013], TPR +0.001, TNR -0.027 (votlt_yamaha alone), wrong -0.004; int8 AO +0.019
+    [+0.005, +0.040], TPR +0.008, TNR +0.012, wrong -0.010 [-0.029, +0.003]. 0.25, 0.3 and 0.35 gave
+    fp32 AO +0.003 to +0.006; otb_Bolt +0.09 and dtb70_Gull1 +0.08 at 0.3, truck4_1 -0.04 (a 4x3-px
+    truck among look-alikes). The wide look uses the same weight; a widened re-detection window uses
+    none (the target can be anywhere in it)."""
     size_lr: float = 0.37
     """Size smoothing learning rate (scaled by penalty * score of the chosen location)."""
     min_size: float = 4.0
