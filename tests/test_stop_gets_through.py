@@ -62,6 +62,17 @@ class SlowClients:
             s.close()
 
 
+def _wait_slots_free(ui: GcsUi) -> None:
+    """Until the server has released every slot: a request answered a moment ago can still hold one
+    while its handler thread ends (on a loaded machine the next slow client then lands in the reserve)."""
+    httpd: Any = ui._httpd  # noqa: SLF001 - the test reads the server's own slot count
+    for _ in range(500):
+        if not any(httpd.slots.in_use().values()):
+            return
+        threading.Event().wait(0.02)
+    raise AssertionError(f"slots still held before the slow clients came: {httpd.slots.in_use()}")
+
+
 def _wait_slots(ui: GcsUi, general: int, reserve: int) -> None:
     """Until the slow clients hold `general` general slots and have taken `reserve` reserve slots. A
     reserve slot is reaped 1 s after it was taken, so one already reaped counts as taken: on a loaded
@@ -99,6 +110,7 @@ def _unlock(ui: GcsUi) -> str:
 
 def test_stop_is_served_while_slow_clients_hold_every_general_slot(vehicle: ScriptedVehicle, ui: GcsUi) -> None:
     session = _unlock(ui)
+    _wait_slots_free(ui)  # the unlock request must not still hold the slot the last slow client needs
     slow = SlowClients(ui, GENERAL_SLOTS)
     try:
         _wait_slots(ui, GENERAL_SLOTS, 0)
@@ -114,6 +126,7 @@ def test_stop_is_served_while_slow_clients_hold_every_general_slot(vehicle: Scri
 
 def test_stop_is_served_when_the_reserve_is_held_too(vehicle: ScriptedVehicle, ui: GcsUi) -> None:
     session = _unlock(ui)
+    _wait_slots_free(ui)  # the unlock request must not still hold the slot the last slow client needs
     slow = SlowClients(ui, GENERAL_SLOTS + RESERVE_SLOTS)
     try:
         _wait_slots(ui, GENERAL_SLOTS, RESERVE_SLOTS)
