@@ -565,7 +565,6 @@ class Bobby2Tracker:
                 center = grid[self._scan % len(grid)]
         return center, side
 
-
     def objectness_at(self, frame: np.ndarray, center: tuple[float, float], side: float) -> float:
         """Objectness of a search window of `side` at `center`, with the buffer as it is: a look that
         changes no tracking state (it reuses the search crop's buffer, which every update cuts anew).
