@@ -209,3 +209,25 @@ def test_cover_resize_fills_without_distortion() -> None:
     landscape = cover_resize(image, (400, 100))
     assert landscape.shape == (100, 400, 3)
     assert cv2.countNonZero(landscape[:, :, 0]) == pytest.approx(100 * 200, rel=0.02)
+
+
+def test_dev_split_spans_several_roots_and_leaves_the_test_videos_out(tmp_path: Path) -> None:
+    """`--split dev`: every non-test clip of the roots, each with a cut-away copy whose block comes from
+    another dev clip, whichever root it is in; a test clip among the sources is never read."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    sot = linked_source(shared_path("data", "sot"), tmp_path / "a", ["building5", "wakeboard7"])
+    extra = linked_source(shared_path("data", "sot_extra"), tmp_path / "b", ["otb_Bolt", "otb_Human3"])
+    out = tmp_path / "dev"
+    args = argparse.Namespace(out=out, source=[sot, extra], split="dev", no_progress=True)
+    assert run(args) == 0
+    listed = (out / "list.txt").read_text(encoding="utf-8").split()
+    assert listed == ["building5", "building5_cut", "otb_Bolt", "otb_Bolt_cut", "wakeboard7", "wakeboard7_cut"]
+    for name in ("building5", "otb_Bolt", "wakeboard7"):
+        cut = load_got10k_sequence(out / f"{name}_cut")
+        assert cut.meta["block_source"] in {"building5", "otb_Bolt", "wakeboard7"} - {name}
+        assert cut.meta["testset_clip_root"] == str((extra if name == "otb_Bolt" else sot).resolve())
+        assert int(cut.absent.sum()) == expected_cut(len(load_got10k_sequence(out / name)))[1]
+    # a donor of the receiver's kind would make "absent" wrong in spirit: wakeboard7 (a person) must not
+    # take Bolt's (a person) frames
+    assert load_got10k_sequence(out / "wakeboard7_cut").meta["block_source"] == "building5"

@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from tracker.datasets import DatasetError, Sequence, load_got10k_sequence
-from tracker.training.split import AERIAL_TEST_VIDEOS, TEST_VIDEOS, VALIDATION_VIDEOS
+from tracker.training.split import AERIAL_TEST_VIDEOS, TEST_VIDEOS, VALIDATION_VIDEOS, is_test
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +83,10 @@ BLOCK_SOURCES: dict[str, str] = {
     "uavtrack112_air_conditioning_box1": "otb_Jogging1",
     # car ahead on a road <- joggers on a grass slope (no vehicle)
     "vot_car1": "otb_Jogging1",
+    # The dev split (`--split dev`) takes its donors by `choose_donor`'s class rule; the one pairing that
+    # rule got wrong, seen on the donor's frames: uav123_wakeboard3's middle block shows the towing
+    # boat at the receiver's scale. A boat on the sea <- a road with buses from above (no water, no boat).
+    "uav123_boat5": "uavdt_S0310",
 }
 
 
@@ -163,9 +167,23 @@ def choose_donor(receiver: str, names: list[str], classes: Mapping[str, str]) ->
 
 
 def _class_word(object_class: str) -> str:
-    """``person (cyclist, elevated view)`` -> ``person``: the class without its description."""
+    """``person (cyclist, elevated view)`` -> ``person``: the class without its description, with
+    the classes that show the same thing at the same scale merged (`CLASS_GROUPS`: a bike's rider is a
+    person, a bus from above is a vehicle like a car)."""
     words = object_class.strip().lower().split()
-    return words[0] if words else ""
+    word = words[0] if words else ""
+    return CLASS_GROUPS.get(word, word)
+
+
+#: Object classes a donor block would show "alike" (see `choose_donor`): the word -> its group.
+CLASS_GROUPS: dict[str, str] = {
+    "bike+rider": "person",
+    "motorbike+rider": "person",
+    "face": "person",
+    "car": "vehicle",
+    "truck": "vehicle",
+    "bus": "vehicle",
+}
 
 
 def plan_splice(receiver: Sequence, donor: Sequence, plan: CutPlan) -> Splice:
@@ -195,15 +213,15 @@ def _is_within(path: Path, root: Path) -> bool:
     return path == root or root in path.parents
 
 
-def _check_output(out: Path, source_root: Path) -> None:
+def _check_output(out: Path, source_roots: list[Path]) -> None:
     """Refuse outputs that could damage shared data, the source, the repository or someone's folder."""
-    for protected, what in ((source_root, "the source root"), (SHARED_ROOT.resolve(), "../shared")):
-        if _is_within(out, protected):
-            raise TestsetError(
-                f"{out}: refusing to write inside {what} ({protected}); use runs/ or a tmp dir"
-            )
-    if _is_within(source_root, out):
-        raise TestsetError(f"{out}: the source root {source_root} is inside it; choose another folder")
+    protected = [(root, "the source root") for root in source_roots] + [(SHARED_ROOT.resolve(), "../shared")]
+    for root, what in protected:
+        if _is_within(out, root):
+            raise TestsetError(f"{out}: refusing to write inside {what} ({root}); use runs/ or a tmp dir")
+    for root in source_roots:
+        if _is_within(root, out):
+            raise TestsetError(f"{out}: the source root {root} is inside it; choose another folder")
     if _is_within(out, PROJECT_ROOT) and not _is_within(out, PROJECT_ROOT / "runs"):
         raise TestsetError(
             f"{out}: inside the repository but not under runs/ (research data must not be committed)"
@@ -226,17 +244,28 @@ def is_testset(folder: Path) -> bool:
     return isinstance(marker, dict) and marker.get("kind") == MARKER_KIND
 
 
-def _load_sources(source_root: Path, names: list[str]) -> dict[str, Sequence]:
-    sources: dict[str, Sequence] = {}
+def _load_sources(source_roots: list[Path], names: list[str]) -> dict[str, tuple[Sequence, Path]]:
+    """Each name's sequence and the root it was found in (the first root that holds it)."""
+    sources: dict[str, tuple[Sequence, Path]] = {}
     for name in names:
-        folder = source_root / name
-        if not folder.is_dir():
-            raise TestsetError(f"test video {name} is missing: {folder} does not exist")
+        root = next((r for r in source_roots if (r / name).is_dir()), None)
+        if root is None:
+            where = " or ".join(str(r / name) for r in source_roots)
+            raise TestsetError(f"test video {name} is missing: {where} does not exist")
         try:
-            sources[name] = load_got10k_sequence(folder)
+            sources[name] = (load_got10k_sequence(root / name), root)
         except DatasetError as exc:
             raise TestsetError(f"test video {name}: {exc}") from exc
     return sources
+
+
+def clip_names(source_roots: Iterable[Path]) -> list[str]:
+    """Every GOT-10k clip folder (one holding ``groundtruth.txt``) directly under the roots, sorted."""
+    names: set[str] = set()
+    for root in source_roots:
+        if Path(root).is_dir():
+            names.update(p.parent.name for p in Path(root).glob("*/groundtruth.txt"))
+    return sorted(names)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -365,7 +394,7 @@ def _write_cut(
 
 
 def build_testset(
-    source_root: Path,
+    source_root: Path | list[Path],
     out: Path,
     names: Iterable[str] = TEST_VIDEOS,
     *,
@@ -374,6 +403,9 @@ def build_testset(
 ) -> list[str]:
     """Build the test set from `names` under `source_root` into `out`; returns the sequence names.
 
+    `source_root` may be a list of roots (the dev split spans ../shared's three): each name is read
+    from the first root that holds it, and donors come from the same `names`, whichever root.
+
     Idempotent: an old test set at `out` is replaced as a whole. Refuses (TestsetError) an output inside
     `source_root`, ../shared or the repository outside runs/, and a non-empty folder that is not a test
     set. A missing test video is an error naming it.
@@ -381,15 +413,18 @@ def build_testset(
     from tqdm import tqdm
 
     plan = plan or CutPlan()
-    source_root = Path(source_root).expanduser().resolve()
+    roots = [Path(r).expanduser().resolve() for r in (source_root if isinstance(source_root, list) else [source_root])]
     out = Path(out).expanduser().resolve()
     wanted = sorted(dict.fromkeys(names))
     if len(wanted) < 2:
         raise TestsetError(f"need at least two test videos (a block comes from another one), got {wanted}")
-    if not source_root.is_dir():
-        raise TestsetError(f"{source_root}: source root does not exist")
-    _check_output(out, source_root)
-    sources = _load_sources(source_root, wanted)
+    for root in roots:
+        if not root.is_dir():
+            raise TestsetError(f"{root}: source root does not exist")
+    _check_output(out, roots)
+    loaded = _load_sources(roots, wanted)
+    sources = {n: seq for n, (seq, _) in loaded.items()}
+    clip_root = {n: root for n, (_, root) in loaded.items()}
     classes = {n: s.meta.get("object_class", "") for n, s in sources.items()}
     splices = {n: plan_splice(sources[n], sources[choose_donor(n, wanted, classes)], plan) for n in wanted}
     sizes = {n: _frame_size(s) for n, s in sources.items()}
@@ -405,7 +440,7 @@ def build_testset(
     order = [n for name in wanted for n in (name, splices[name].name)]
     marker = {
         "kind": MARKER_KIND,
-        "source_root": str(source_root),
+        "source_root": str(roots[0]) if len(roots) == 1 else [str(r) for r in roots],
         "sequences": order,
         "plan": {
             "cut_fraction": plan.cut_fraction,
@@ -431,13 +466,13 @@ def build_testset(
             for name in wanted:
                 seq, splice = sources[name], splices[name]
                 bar.set_postfix_str(name)
-                _copy_as_is(seq, staging / name, source_root, sizes[name], bar)
+                _copy_as_is(seq, staging / name, clip_root[name], sizes[name], bar)
                 _write_cut(
                     seq,
                     sources[splice.donor],
                     splice,
                     staging / splice.name,
-                    source_root,
+                    clip_root[name],
                     sizes[name],
                     plan,
                     bar,
@@ -461,11 +496,13 @@ def build_testset(
 # CLI (``tu3-follow testset``)
 
 
-SPLITS: dict[str, frozenset[str]] = {
+SPLITS: dict[str, frozenset[str] | None] = {
     "test": TEST_VIDEOS,
     "aerial": AERIAL_TEST_VIDEOS,
     "validation": VALIDATION_VIDEOS,
+    "dev": None,  # every clip of the sources that is not a test video
 }
+DEV_SOURCES = [SHARED_ROOT / "data" / d for d in ("sot", "sot_extra", "sot_more")]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -473,9 +510,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--source",
         type=Path,
+        action="append",
         default=None,
-        help="folder holding the split's videos (default: ../shared/data/sot_extra for test, sot_more for "
-        "aerial, sot for validation)",
+        help="folder holding the split's videos; repeat it to read several (default: ../shared/data/sot_extra "
+        "for test, sot_more for aerial, sot for validation, all three for dev)",
     )
     parser.add_argument(
         "--split",
@@ -483,18 +521,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="test",
         help="test: the 14 Dec test videos (default, --source ../shared/data/sot_extra); aerial: the aerial "
         "test videos (--source ../shared/data/sot_more); validation: the same cut-away set of the validation "
-        "videos (--source ../shared/data/sot), what BOBBY2's checkpoint and presence threshold were chosen on",
+        "videos (--source ../shared/data/sot), what BOBBY2's checkpoint and presence threshold were chosen on; "
+        "dev: every non-test clip of the sources (train + validation, 33 clips of ../shared), each with a "
+        "cut-away copy, so run-time choices can be judged on absences from many videos",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
     split = getattr(args, "split", "test")
-    names_wanted = SPLITS[split]
-    source = args.source if args.source is not None else SPLIT_SOURCES[split]
+    given = args.source
+    if isinstance(given, (str, Path)):
+        given = [given]
+    sources = [Path(g) for g in given] if given else (DEV_SOURCES if split == "dev" else [SPLIT_SOURCES[split]])
+    fixed = SPLITS[split]
+    names_wanted = fixed if fixed is not None else [n for n in clip_names(sources) if not is_test(n)]
     try:
         names = build_testset(
-            source, args.out, names_wanted, progress=not getattr(args, "no_progress", False)
+            sources, args.out, names_wanted, progress=not getattr(args, "no_progress", False)
         )
     except TestsetError as exc:
         print(f"testset: {exc}", file=sys.stderr)
