@@ -155,11 +155,13 @@ def lose_target(t: Bobby2Tracker, c: tuple[float, float], frames: int) -> None:
         assert not t.update(scene(None)).present
 
 
-def test_a_far_twin_is_refused_and_the_real_target_relocked(toy_stem):
+@pytest.mark.parametrize("home_look", [True, False])
+def test_a_far_twin_is_refused_and_the_real_target_relocked(toy_stem, home_look):
     """Lost at (200, 240); an identical twin at (560, 240), 9 target sizes away, is refused while the
     plausible disc (1 + 0.75 sizes/s at 15 fps) is smaller; the target coming back near its last
-    place is re-locked after three agreeing detections."""
-    t = toy(toy_stem, redetect_patience=0)
+    place is re-locked after three agreeing detections: at once in the home look (the normal window
+    at the last position), after the scan reaches it without one."""
+    t = toy(toy_stem, redetect_patience=0, home_look=home_look)
     c = (200.0, 240.0)
     lose_target(t, c, 2)
     twin = (560.0, 240.0)
@@ -169,27 +171,32 @@ def test_a_far_twin_is_refused_and_the_real_target_relocked(toy_stem):
     back = (230.0, 240.0)
     states = [t.update(scene(back)).present for _ in range(8)]
     assert True in states, "the real target was never re-locked"
-    # The scan reaches it (a frame or two), one coarse sighting, then 3 agreeing detections.
-    assert 3 <= states.index(True) <= 6, states
+    if home_look:  # seen at home on its first frame back: 3 agreeing detections
+        assert states.index(True) == 2, states
+    else:  # the scan reaches it (a frame or two), one coarse sighting, then 3 agreeing detections
+        assert 3 <= states.index(True) <= 6, states
     assert all(states[states.index(True):])
     r = t.update(scene(back))
     assert iou(r.box, box_of(back)) > 0.7
 
 
-def test_present_stays_false_until_confirmed_and_the_candidate_is_shown(toy_stem):
-    t = toy(toy_stem, redetect_patience=0, relock_confirm=3)
+@pytest.mark.parametrize("home_look", [True, False])
+def test_present_stays_false_until_confirmed_and_the_candidate_is_shown(toy_stem, home_look):
+    t = toy(toy_stem, redetect_patience=0, relock_confirm=3, home_look=home_look)
     c = (320.0, 240.0)
     lose_target(t, c, 3)
     results = [t.update(scene(c)) for _ in range(6)]
     first = [r.present for r in results].index(True)
-    assert first == 3  # a widened window's sighting, then 3 agreeing close looks
+    # back where it was lost: 3 agreeing looks at home; without the home look, a widened window's
+    # sighting first, then 3 agreeing close looks
+    assert first == (2 if home_look else 3)
     assert not any(r.present for r in results[:first])
     assert iou(results[first - 1].box, box_of(c)) > 0.5  # a pending candidate is shown (absent) where it is
     # With relock_confirm=1 the first close look re-locks (the widened window's sighting is one frame
     # earlier): the gate's count is the only difference.
-    t1 = toy(toy_stem, redetect_patience=0, relock_confirm=1)
+    t1 = toy(toy_stem, redetect_patience=0, relock_confirm=1, home_look=home_look)
     lose_target(t1, c, 3)
-    assert [t1.update(scene(c)).present for _ in range(3)] == [False, True, True]
+    assert [t1.update(scene(c)).present for _ in range(3)] == ([True] * 3 if home_look else [False, True, True])
 
 
 def test_gate_off_relocks_on_the_twin(toy_stem):

@@ -189,6 +189,20 @@ class Bobby2Params:
     """Search side grows by this factor per lost frame (DaSiamRPN-LT style)..."""
     redetect_max_steps: int = 12
     """...for at most this many steps; the side is capped at the square covering the whole frame."""
+    home_look: bool = True
+    """While lost past the patience (the window widened, scanning, or confirming a far candidate),
+    first look in the normal window at the last tracked position, and take a detection there over
+    the far look: a target that comes back where it was lost is found at its trained scale there,
+    not as a few pixels among look-alikes in a wide window (otb_CarScale's cut-away copy: the wide
+    window's peak, a thing 60 px above the car, was confirmed and followed `present` to the end).
+    A detection at home that the re-lock gate would refuse for its colours or its look does not hold
+    the search (otb_Bolt_cut: stuck 20 frames on a runner the colour gate refused while Bolt ran on).
+    One more normal run on those frames only. Measured 25 Dec on the dev split with its cut-away
+    copies (`tu3-follow testset --split dev`: 66 videos, 34 with absent frames), 7 quick starts, minus
+    off (AMD EPYC with VNNI): fp32 AO +0.017 [+0.005, +0.032], TPR +0.021 [+0.009, +0.036], TNR
+    +0.000, wrong -0.004 [-0.020, +0.011]; int8 AO +0.018 [+0.006, +0.031], TPR +0.021. Where it
+    loses: votlt_yamaha, the one dev video with real absences, AO -0.133: the bike is re-found 40
+    frames sooner, then leaves by the frame's edge and comes back outside the motion disc."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> Bobby2ParamsError:

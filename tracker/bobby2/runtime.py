@@ -565,6 +565,32 @@ class Bobby2Tracker:
                 center = grid[self._scan % len(grid)]
         return center, side
 
+    def _home_look(
+        self, frame: np.ndarray, center: tuple[float, float], side: float, threshold: float
+    ) -> tuple[float, list[np.ndarray]] | None:
+        """(crop scale, graph outputs) of the normal window at the last tracked position when the
+        target shows there (objectness >= `threshold`) and this frame's planned window is another
+        one; None otherwise (`Bobby2Params.home_look`)."""
+        home, normal = self._center, self.normal_side
+        if center == home and side == normal:
+            return None
+        scale = self._x.cut(frame, home, normal, self._pad)
+        outs = self._run_track(self._x.to_tensor())
+        if objectness_of(outs[0], self.name) < threshold:
+            return None
+        if self._decoder is not None:
+            # Something at home that the re-lock gate would refuse for its colours or its look must
+            # not hold the search there while the target goes on elsewhere.
+            X = self.spec.search_size
+            prop = self._decoder.decode(outs[1], outs[2], self._size[0] * scale, self._size[1] * scale)
+            cand = self._at_belief_size(home, prop.cx, prop.cy, X, scale)[2]
+            if self.params.colour_gate and not self.colour.check(frame, cand).passed:
+                return None
+            bar = self.gate.bar
+            if bar is not None and not self._similarity(self.exemplar_features(frame, cand)) >= bar:
+                return None
+        return scale, outs
+
     def objectness_at(self, frame: np.ndarray, center: tuple[float, float], side: float) -> float:
         """Objectness of a search window of `side` at `center`, with the buffer as it is: a look that
         changes no tracking state (it reuses the search crop's buffer, which every update cuts anew).
@@ -610,19 +636,29 @@ class Bobby2Tracker:
         confirming = self._lost > 0 and self.gate.candidate is not None  # window centred on a candidate
         center, side = self._search_window(W, H)
         normal_side = self.normal_side
+        relocking = self._lost > 0
+        threshold = p.presence_threshold
+        if relocking and p.relock_threshold is not None:
+            threshold = max(threshold, p.relock_threshold)
+        home = self._home_look(frame, center, side, threshold) if p.home_look and self._lost > p.redetect_patience else None
+        if home is not None:
+            center, side, confirming = self._center, normal_side, False
+            scale, outs = home
+            t1 = t2 = self._timer()
+        else:
+            scale = self._x.cut(frame, center, side, self._pad)
+            t1 = self._timer()
+            xin = self._x.to_tensor()
+            t2 = self._timer()
+            outs = self._run_track(xin)
         self.search_center, self.search_side = center, side
-        scale = self._x.cut(frame, center, side, self._pad)
-        t1 = self._timer()
-        xin = self._x.to_tensor()
-        t2 = self._timer()
-        outs = self._run_track(xin)
         t3 = self._timer()
 
         obj = objectness_of(outs[0], self.name)
         self.last_refusal = ""
-        relocking = self._lost > 0
         self._last_map = None
-        widened = relocking and self._lost > p.redetect_patience and not confirming  # window off the last position
+        # window off the last position (a home look is the normal window on it)
+        widened = relocking and self._lost > p.redetect_patience and not confirming and home is None
         if self._decoder is not None and self._redetect_decoder is not None:
             # In a widened window the target can be anywhere: no cosine window pulling to the centre.
             decoder = self._redetect_decoder if widened else self._decoder
@@ -631,9 +667,6 @@ class Bobby2Tracker:
                 self._last_map = (decoder, center, scale, X)
         else:
             prop = decode_box(outs[1])
-        threshold = p.presence_threshold
-        if relocking and p.relock_threshold is not None:
-            threshold = max(threshold, p.relock_threshold)
         detected = obj >= threshold
         self._looked_wide = False
         if not detected and not relocking and self.wide is not None:

@@ -1,0 +1,93 @@
+"""BOBBY2's home look (issue 26, "absence that ends when the target is back"), on real footage.
+
+The case, from the dev split's cut-away copies (`tu3-follow testset --split dev`): otb_CarScale (a
+training clip of ../shared/data/sot_more) with 25 frames of otb_DragonBaby spliced in after frame 50,
+as if the camera turned away and back. The car is back exactly where it was lost. By then the
+search window has widened for 15 frames; without the home look its peak is another thing 60 px
+above the car, which the re-lock gate confirms and follows, `present`, for the rest of the clip.
+With the home look the normal window at the last position sees the car, and it is re-locked within
+a few frames of its return.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.conftest import shared_path
+from tracker.bobby2 import Bobby2Params, Bobby2Tracker, model_stem
+from tracker.datasets import Sequence, load_got10k_sequence
+from tracker.testset import build_testset
+
+
+@pytest.fixture(scope="module")
+def carscale_cut(tmp_path_factory: pytest.TempPathFactory) -> Sequence:
+    root = tmp_path_factory.mktemp("home") / "source"
+    root.mkdir()
+    for name, where in (("otb_CarScale", "sot_more"), ("otb_DragonBaby", "sot_extra")):
+        (root / name).symlink_to(shared_path("data", where, name), target_is_directory=True)
+    out = root.parent / "set"
+    build_testset(root, out, ["otb_CarScale", "otb_DragonBaby"], progress=False)
+    return load_got10k_sequence(out / "otb_CarScale_cut")
+
+
+def _iou(a: tuple[float, float, float, float], b: np.ndarray) -> float:
+    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
+    x2, y2 = min(a[0] + a[2], b[0] + b[2]), min(a[1] + a[3], b[1] + b[3])
+    inter = max(x2 - x1, 0.0) * max(y2 - y1, 0.0)
+    return float(inter / (a[2] * a[3] + b[2] * b[3] - inter))
+
+
+def _after_return(clip: Sequence, params: Bobby2Params, frames: int) -> list[tuple[bool, float]]:
+    """(present, IoU) on the `frames` frames after the absent block."""
+    tracker = Bobby2Tracker(params)
+    tracker.init(clip.read_frame(0), tuple(float(v) for v in clip.boxes[0]))  # type: ignore[arg-type]
+    back = int(np.flatnonzero(clip.absent)[-1]) + 1
+    out = []
+    for i in range(1, back + frames):
+        r = tracker.update(clip.read_frame(i))
+        if i >= back:
+            out.append((r.present, _iou(r.box, clip.boxes[i])))
+    return out
+
+
+@pytest.mark.parametrize("variant", ["bobby2", "bobby2-int8"])
+def test_the_car_is_re_found_where_it_was_lost(carscale_cut: Sequence, variant: str) -> None:
+    assert int(carscale_cut.absent.sum()) == 25
+    after = _after_return(carscale_cut, Bobby2Params(model=model_stem(variant), home_look=True), 40)
+    first = next(k for k, (present, _) in enumerate(after) if present)
+    assert first <= 5, f"re-locked {first} frames after the car came back"
+    assert all(iou > 0.5 for present, iou in after if present), "re-locked on something else"
+    assert sum(present for present, _ in after) >= 30
+
+
+def test_without_it_the_wide_window_hands_the_track_to_something_else(carscale_cut: Sequence) -> None:
+    after = _after_return(carscale_cut, Bobby2Params(model=model_stem("bobby2"), home_look=False), 40)
+    wrong = sum(present and iou == 0.0 for present, iou in after)
+    assert wrong >= 20, f"{wrong} frames present on the wrong object (the case this test was recorded on: 38)"
+
+
+def test_a_home_look_happens_only_while_lost_past_the_patience(carscale_cut: Sequence) -> None:
+    """Tracked frames and the first `redetect_patience` lost frames cost one run of the track graph;
+    later lost frames at most two (home, then the planned window when home shows nothing)."""
+    params = Bobby2Params(model=model_stem("bobby2"), home_look=True)
+    tracker = Bobby2Tracker(params)
+    runs = {"n": 0}
+    original = tracker._run_track
+
+    def counting(xin: np.ndarray) -> list[np.ndarray]:
+        runs["n"] += 1
+        return original(xin)
+
+    tracker._run_track = counting  # type: ignore[method-assign]
+    tracker.init(carscale_cut.read_frame(0), tuple(float(v) for v in carscale_cut.boxes[0]))  # type: ignore[arg-type]
+    doubled = 0
+    for i in range(1, 90):
+        lost_before, runs["n"] = tracker.lost_frames, 0
+        tracker.update(carscale_cut.read_frame(i))
+        if lost_before <= params.redetect_patience:
+            assert runs["n"] == 1, f"frame {i}: {runs['n']} runs while tracked or lost {lost_before} frames"
+        else:
+            assert runs["n"] in (1, 2), f"frame {i}: {runs['n']} runs"
+            doubled += runs["n"] == 2
+    assert doubled >= 10  # the block's frames past the patience looked home first
