@@ -67,10 +67,12 @@ def test_without_it_the_wide_window_hands_the_track_to_something_else(carscale_c
     assert wrong >= 20, f"{wrong} frames present on the wrong object (the case this test was recorded on: 38)"
 
 
-def test_a_home_look_happens_only_while_lost_past_the_patience(carscale_cut: Sequence) -> None:
-    """Tracked frames and the first `redetect_patience` lost frames cost one run of the track graph;
-    later lost frames at most two (home, then the planned window when home shows nothing)."""
-    params = Bobby2Params(model=model_stem("bobby2"), home_look=True)
+def _runs_per_frame(
+    clip: Sequence, params: Bobby2Params, frames: int, *, colour_informative: bool | None = None
+) -> list[tuple[int, int]]:
+    """(lost frames before the update, runs of the track graph in it) for frames 1..frames-1;
+    `colour_informative` overrides, once lost past the patience, what the colour model concluded
+    from the init box (earlier, the colour gate is part of what loses the car at the cut)."""
     tracker = Bobby2Tracker(params)
     runs = {"n": 0}
     original = tracker._run_track
@@ -80,14 +82,42 @@ def test_a_home_look_happens_only_while_lost_past_the_patience(carscale_cut: Seq
         return original(xin)
 
     tracker._run_track = counting  # type: ignore[method-assign]
-    tracker.init(carscale_cut.read_frame(0), tuple(float(v) for v in carscale_cut.boxes[0]))  # type: ignore[arg-type]
-    doubled = 0
-    for i in range(1, 90):
+    tracker.init(clip.read_frame(0), tuple(float(v) for v in clip.boxes[0]))  # type: ignore[arg-type]
+    out = []
+    for i in range(1, frames):
         lost_before, runs["n"] = tracker.lost_frames, 0
-        tracker.update(carscale_cut.read_frame(i))
+        if lost_before > params.redetect_patience and colour_informative is not None:
+            tracker.colour.informative = colour_informative
+        tracker.update(clip.read_frame(i))
+        out.append((lost_before, runs["n"]))
+    return out
+
+
+def test_a_home_look_happens_only_while_lost_past_the_patience(carscale_cut: Sequence) -> None:
+    """Tracked frames and the first `redetect_patience` lost frames cost one run of the track graph;
+    later lost frames at most two (home, then the planned window when home shows nothing)."""
+    params = Bobby2Params(model=model_stem("bobby2"), home_look=True)
+    counts = _runs_per_frame(carscale_cut, params, 90)
+    for i, (lost_before, n) in enumerate(counts, start=1):
         if lost_before <= params.redetect_patience:
-            assert runs["n"] == 1, f"frame {i}: {runs['n']} runs while tracked or lost {lost_before} frames"
+            assert n == 1, f"frame {i}: {n} runs while tracked or lost {lost_before} frames"
         else:
-            assert runs["n"] in (1, 2), f"frame {i}: {runs['n']} runs"
-            doubled += runs["n"] == 2
-    assert doubled >= 10  # the block's frames past the patience looked home first
+            assert n in (1, 2), f"frame {i}: {n} runs"
+    assert sum(n == 2 for _, n in counts) >= 10  # the block's frames past the patience looked home first
+
+
+@pytest.mark.parametrize("needs_colour", [True, False])
+def test_no_home_look_without_a_colour_model_that_can_tell(carscale_cut: Sequence, needs_colour: bool) -> None:
+    """`home_look_needs_colour`: where the colours cannot tell the target from its surround (truck4_1,
+    a 6x4-px truck among look-alikes on a grey road), a detection at home has no second opinion
+    besides the look, and the home look re-locked on other trucks (dev, 25 Dec: 715 frames `present`
+    on another truck over 7 runs against 624 without it). The CarScale car's colours can tell."""
+    params = Bobby2Params(model=model_stem("bobby2"), home_look=True, home_look_needs_colour=needs_colour)
+    probe = Bobby2Tracker(params)
+    probe.init(carscale_cut.read_frame(0), tuple(float(v) for v in carscale_cut.boxes[0]))  # type: ignore[arg-type]
+    assert probe.colour.informative
+    doubled = sum(n == 2 for _, n in _runs_per_frame(carscale_cut, params, 90, colour_informative=False))
+    if needs_colour:
+        assert doubled == 0, f"{doubled} home looks with a colour model that cannot tell"
+    else:
+        assert doubled >= 10  # the same frames look home when the condition is off (14 when written)

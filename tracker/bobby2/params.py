@@ -203,6 +203,15 @@ class Bobby2Params:
     +0.000, wrong -0.004 [-0.020, +0.011]; int8 AO +0.018 [+0.006, +0.031], TPR +0.021. Where it
     loses: votlt_yamaha, the one dev video with real absences, AO -0.133: the bike is re-found 40
     frames sooner, then leaves by the frame's edge and comes back outside the motion disc."""
+    home_look_needs_colour: bool = True
+    """The home look only while the colour model is informative (`ColourModel.informative`: the
+    target's box scores clearly above its surround), so a detection at home has a second opinion
+    besides the look. Measured 25 Dec (same protocol, minus the home look without this condition):
+    AO -0.001 [-0.002, -0.000], TPR -0.007, TNR +0.000, wrong -0.005 [-0.016, +0.000]; truck4_1
+    (a 6x4-px truck among look-alikes, its colours no different from the road's) goes back from
+    715 to 624 frames `present` on another truck over its 7 runs, its cut-away copy from 749 to 400,
+    as without the home look, while otb_CarScale's copy keeps its gain. A floor on the target's side
+    (10 px) measured the same (AO -0.000, wrong -0.005) and was not kept: one more number to tune."""
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> Bobby2ParamsError:

@@ -640,7 +640,12 @@ class Bobby2Tracker:
         threshold = p.presence_threshold
         if relocking and p.relock_threshold is not None:
             threshold = max(threshold, p.relock_threshold)
-        home = self._home_look(frame, center, side, threshold) if p.home_look and self._lost > p.redetect_patience else None
+        looks_home = (
+            p.home_look
+            and self._lost > p.redetect_patience
+            and (self.colour.informative or not p.home_look_needs_colour)
+        )
+        home = self._home_look(frame, center, side, threshold) if looks_home else None
         if home is not None:
             center, side, confirming = self._center, normal_side, False
             scale, outs = home
