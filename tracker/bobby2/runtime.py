@@ -146,6 +146,18 @@ def objectness_of(output: np.ndarray, name: str) -> float:
 
 
 @dataclass(frozen=True)
+class HomeLook:
+    """What a home look (`Bobby2Params.home_look`) saw and already judged, for the frame to go on with
+    instead of looking and judging again: the crop scale, the track graph's outputs, and with the map
+    head the decoded proposal and the candidate's appearance similarity (None when no bar asked for it)."""
+
+    scale: float
+    outs: list[np.ndarray]
+    prop: Proposal | None
+    similarity: float | None
+
+
+@dataclass(frozen=True)
 class GateVerdict:
     """What `RelockGate.check` decided about one candidate detection while the target is lost."""
 
@@ -567,10 +579,9 @@ class Bobby2Tracker:
 
     def _home_look(
         self, frame: np.ndarray, center: tuple[float, float], side: float, threshold: float
-    ) -> tuple[float, list[np.ndarray]] | None:
-        """(crop scale, graph outputs) of the normal window at the last tracked position when the
-        target shows there (objectness >= `threshold`) and this frame's planned window is another
-        one; None otherwise (`Bobby2Params.home_look`)."""
+    ) -> HomeLook | None:
+        """The normal window at the last tracked position when the target shows there (objectness >=
+        `threshold`) and this frame's planned window is another one; None otherwise."""
         home, normal = self._center, self.normal_side
         if center == home and side == normal:
             return None
@@ -578,6 +589,7 @@ class Bobby2Tracker:
         outs = self._run_track(self._x.to_tensor())
         if objectness_of(outs[0], self.name) < threshold:
             return None
+        prop, similarity = None, None
         if self._decoder is not None:
             # Something at home that the re-lock gate would refuse for its colours or its look must
             # not hold the search there while the target goes on elsewhere.
@@ -587,9 +599,11 @@ class Bobby2Tracker:
             if self.params.colour_gate and not self.colour.check(frame, cand).passed:
                 return None
             bar = self.gate.bar
-            if bar is not None and not self._similarity(self.exemplar_features(frame, cand)) >= bar:
-                return None
-        return scale, outs
+            if bar is not None:
+                similarity = self._similarity(self.exemplar_features(frame, cand))
+                if not similarity >= bar:
+                    return None
+        return HomeLook(scale, outs, prop, similarity)
 
     def objectness_at(self, frame: np.ndarray, center: tuple[float, float], side: float) -> float:
         """Objectness of a search window of `side` at `center`, with the buffer as it is: a look that
@@ -648,7 +662,7 @@ class Bobby2Tracker:
         home = self._home_look(frame, center, side, threshold) if looks_home else None
         if home is not None:
             center, side, confirming = self._center, normal_side, False
-            scale, outs = home
+            scale, outs = home.scale, home.outs
             t1 = t2 = self._timer()
         else:
             scale = self._x.cut(frame, center, side, self._pad)
@@ -667,7 +681,10 @@ class Bobby2Tracker:
         if self._decoder is not None and self._redetect_decoder is not None:
             # In a widened window the target can be anywhere: no cosine window pulling to the centre.
             decoder = self._redetect_decoder if widened else self._decoder
-            prop = decoder.decode(outs[1], outs[2], self._size[0] * scale, self._size[1] * scale)
+            if home is not None and home.prop is not None:
+                prop = home.prop  # the home look decoded these outputs with the same decoder
+            else:
+                prop = decoder.decode(outs[1], outs[2], self._size[0] * scale, self._size[1] * scale)
             if not relocking:
                 self._last_map = (decoder, center, scale, X)
         else:
@@ -687,7 +704,7 @@ class Bobby2Tracker:
             verdict = self.gate.check(
                 (cx, cy),
                 self._lost,
-                lambda: self._similarity(self.exemplar_features(frame, cand)),
+                self._similarity_of(frame, cand, home),
                 coarse=widened or side > _COARSE * normal_side,
                 dip=self._lost <= p.redetect_patience and not confirming,
                 colours=(lambda: self.colour.check(frame, cand).passed) if p.colour_gate else None,
@@ -733,6 +750,14 @@ class Bobby2Tracker:
         }
         box = self._clipped(shown, W, H) if shown is not None else self._reported_box(W, H)
         return TrackResult(box, obj, present)
+
+    def _similarity_of(self, frame: np.ndarray, cand: Box, home: HomeLook | None) -> Callable[[], float]:
+        """The re-lock gate's appearance question for `cand`: the home look's answer when it judged
+        this same candidate (the same outputs, decoder and window), else one exemplar-branch run."""
+        if home is not None and home.similarity is not None:
+            known = home.similarity
+            return lambda: known
+        return lambda: self._similarity(self.exemplar_features(frame, cand))
 
     def _wide_look(
         self, frame: np.ndarray, center: tuple[float, float], side: float, threshold: float, obj: float, prop: Proposal,
