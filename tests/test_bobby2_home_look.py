@@ -17,6 +17,7 @@ import pytest
 from tests.conftest import shared_path
 from tracker.bobby2 import Bobby2Params, Bobby2Tracker, model_stem
 from tracker.datasets import Sequence, load_got10k_sequence
+from tracker.metrics import iou
 from tracker.testset import build_testset
 
 
@@ -31,24 +32,14 @@ def carscale_cut(tmp_path_factory: pytest.TempPathFactory) -> Sequence:
     return load_got10k_sequence(out / "otb_CarScale_cut")
 
 
-def _iou(a: tuple[float, float, float, float], b: np.ndarray) -> float:
-    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
-    x2, y2 = min(a[0] + a[2], b[0] + b[2]), min(a[1] + a[3], b[1] + b[3])
-    inter = max(x2 - x1, 0.0) * max(y2 - y1, 0.0)
-    return float(inter / (a[2] * a[3] + b[2] * b[3] - inter))
-
-
 def _after_return(clip: Sequence, params: Bobby2Params, frames: int) -> list[tuple[bool, float]]:
     """(present, IoU) on the `frames` frames after the absent block."""
     tracker = Bobby2Tracker(params)
     tracker.init(clip.read_frame(0), tuple(float(v) for v in clip.boxes[0]))  # type: ignore[arg-type]
     back = int(np.flatnonzero(clip.absent)[-1]) + 1
-    out = []
-    for i in range(1, back + frames):
-        r = tracker.update(clip.read_frame(i))
-        if i >= back:
-            out.append((r.present, _iou(r.box, clip.boxes[i])))
-    return out
+    results = [tracker.update(clip.read_frame(i)) for i in range(1, back + frames)][back - 1 :]
+    overlaps = iou(np.array([r.box for r in results]), clip.boxes[back : back + frames])
+    return [(r.present, float(v)) for r, v in zip(results, overlaps, strict=True)]
 
 
 @pytest.mark.parametrize("variant", ["bobby2", "bobby2-int8"])

@@ -20,6 +20,7 @@ from conftest import shared_path
 
 from tracker.base import TrackerError, TrackerUnavailable
 from tracker.bobby2 import Bobby2Params, Bobby2Tracker, ModelFileError, build_bobby2, model_stem
+from tracker.metrics import iou as box_iou
 from tracker.model_io import METADATA_KEY, ModelSpec, model_paths
 
 Z, X, STRIDE, BETA = 32, 64, 8, 4
@@ -110,12 +111,8 @@ def box_of(center: tuple[float, float], size: tuple[float, float] = (40, 30)) ->
 
 
 def iou(a, b) -> float:
-    ax, ay, aw, ah = a
-    bx, by, bw, bh = b
-    iw = max(0.0, min(ax + aw, bx + bw) - max(ax, bx))
-    ih = max(0.0, min(ay + ah, by + bh) - max(ay, by))
-    inter = iw * ih
-    return inter / (aw * ah + bw * bh - inter)
+    """IoU of two (x, y, w, h) boxes, by the evaluation's own `tracker.metrics.iou`."""
+    return float(box_iou(np.array([a], dtype=np.float64), np.array([b], dtype=np.float64))[0])
 
 
 @pytest.fixture(scope="module")

@@ -22,14 +22,8 @@ from tests.conftest import shared_path
 from tracker.base import Box
 from tracker.bobby2 import Bobby2Params, Bobby2Tracker, ModelFileError, model_stem
 from tracker.datasets import load_got10k_sequence
+from tracker.metrics import iou
 from tracker.model_io import model_paths, wide_path
-
-
-def _iou(a: Box, b: np.ndarray) -> float:
-    x1, y1 = max(a[0], b[0]), max(a[1], b[1])
-    x2, y2 = min(a[0] + a[2], b[0] + b[2]), min(a[1] + a[3], b[1] + b[3])
-    inter = max(x2 - x1, 0.0) * max(y2 - y1, 0.0)
-    return float(inter / (a[2] * a[3] + b[2] * b[3] - inter))
 
 
 def _run(params: Bobby2Params, frames: list[np.ndarray], box: Box) -> list[tuple[bool, Box]]:
@@ -47,8 +41,9 @@ def test_a_fast_small_target_is_kept_through_its_jump(variant: str) -> None:
     stem = model_stem(variant)
     with_wide = _run(Bobby2Params(model=stem), frames, box)
     without = _run(Bobby2Params(model=stem, wide_look=False), frames, box)
-    on_target = [present and _iou(b, seq.boxes[i + 1]) > 0.3 for i, (present, b) in enumerate(with_wide)]
-    wrong = [present and _iou(b, seq.boxes[i + 1]) == 0.0 for i, (present, b) in enumerate(without)]
+    truth = seq.boxes[1:26]
+    on_target = [present and v > 0.3 for (present, _), v in zip(with_wide, iou(np.array([b for _, b in with_wide]), truth), strict=True)]
+    wrong = [present and v == 0.0 for (present, _), v in zip(without, iou(np.array([b for _, b in without]), truth), strict=True)]
     # Frames 8-24 (indices 7-23): the jump and the 17 frames after it.
     assert all(on_target[7:24]), f"{variant} with the wide look lost the surfer: {on_target}"
     assert not all(p for p, _ in without[7:24]), f"{variant} without the wide look kept it too: the test shows nothing"
