@@ -55,6 +55,9 @@ def test_mavsdk_arms_takes_off_and_flies_offboard(connected: tuple[MockVehicle, 
 
     # Telemetry: position from GLOBAL_POSITION_INT at the mock's home, health from SYS_STATUS.
     assert wait_for(lambda: telemetry.health().is_armable)
+    # Health and position arrive in different messages: under load SYS_STATUS can be in before the
+    # first GLOBAL_POSITION_INT, and MAVSDK reports a position never received as NaN.
+    assert wait_for(lambda: math.isfinite(telemetry.position().latitude_deg)), "no position from the mock"
     pos = telemetry.position()
     assert pos.latitude_deg == pytest.approx(vehicle.config.home_lat, abs=1e-6)
     assert pos.longitude_deg == pytest.approx(vehicle.config.home_lon, abs=1e-6)
