@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from tracker.datasets import DatasetError, Sequence, load_got10k_sequence
+from tracker.panaway import PanError, PanPath, PanPlan, plan_pan, view_of
 from tracker.training.split import AERIAL_TEST_VIDEOS, TEST_VIDEOS, VALIDATION_VIDEOS, is_test
 
 log = logging.getLogger(__name__)
@@ -68,6 +69,7 @@ SPLIT_SOURCES: dict[str, Path] = {
 MARKER = "testset.json"
 MARKER_KIND = "tu3-follow testset"
 CUT_SUFFIX = "_cut"
+PAN_SUFFIX = "_pan"
 JPEG_QUALITY = 95
 NAN_ROW = "NaN,NaN,NaN,NaN"
 
@@ -393,12 +395,47 @@ def _write_cut(
     _write_meta(out_dir / "meta_info.ini", meta)
 
 
+def _write_pan(seq: Sequence, path: PanPath, out_dir: Path, source_root: Path, plan: PanPlan, bar: Any) -> None:
+    import cv2
+
+    out_dir.mkdir()
+    for i in range(len(seq)):
+        image = view_of(seq.read_frame(i), path.origins[i], path.view)
+        target = out_dir / _frame_name(i)
+        if not cv2.imwrite(str(target), image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]):
+            raise TestsetError(f"{target}: cannot write frame")
+        bar.update(1)
+    gt = [NAN_ROW if a else ",".join(f"{v:.2f}" for v in box) for box, a in zip(path.boxes, path.absent, strict=True)]
+    (out_dir / "groundtruth.txt").write_text("\n".join(gt) + "\n", encoding="utf-8")
+    (out_dir / "absence.label").write_text("\n".join("1" if a else "0" for a in path.absent) + "\n", encoding="utf-8")
+    away = np.flatnonzero(path.absent & ~np.asarray(seq.absent, dtype=bool))
+    meta = {
+        **seq.meta,
+        "frames": str(len(seq)),
+        "absent_frames": str(int(path.absent.sum())),
+        "image_size": f"{path.view[0]}x{path.view[1]}",
+        "testset_role": "pan-away copy: a narrower camera follows lazily, turns away and back (tracker/panaway.py)",
+        "testset_clip": seq.name,
+        "testset_clip_root": str(source_root),
+        "turn_at_frame": str(path.turn + 1),
+        "turn_direction": path.direction,
+        "turned_away_frames": f"{path.added} ({away[0] + 1}-{away[-1] + 1})" if away.size else "0",
+        "pan_plan": (
+            f"view {plan.view_fraction} of the frame, follow gain {plan.follow_gain}, turn after {plan.turn_fraction} "
+            f"of the clip, away min({plan.away_frames}, {plan.away_fraction} x frames) + 2 x {plan.ramp_frames} "
+            f"ramp frames, absent below {plan.visible_fraction} of the box in view"
+        ),
+    }
+    _write_meta(out_dir / "meta_info.ini", meta)
+
+
 def build_testset(
     source_root: Path | list[Path],
     out: Path,
     names: Iterable[str] = TEST_VIDEOS,
     *,
     plan: CutPlan | None = None,
+    pan: PanPlan | None = None,
     progress: bool = True,
 ) -> list[str]:
     """Build the test set from `names` under `source_root` into `out`; returns the sequence names.
@@ -409,6 +446,10 @@ def build_testset(
     Idempotent: an old test set at `out` is replaced as a whole. Refuses (TestsetError) an output inside
     `source_root`, ../shared or the repository outside runs/, and a non-empty folder that is not a test
     set. A missing test video is an error naming it.
+
+    `pan`: also write a pan-away copy (``<name>_pan``, tracker/panaway.py) of every video that has room
+    for one; a video without (its target too large, or never near enough an edge) is listed in the
+    marker's ``pan_skipped`` with the reason.
     """
     from tqdm import tqdm
 
@@ -428,6 +469,15 @@ def build_testset(
     classes = {n: s.meta.get("object_class", "") for n, s in sources.items()}
     splices = {n: plan_splice(sources[n], sources[choose_donor(n, wanted, classes)], plan) for n in wanted}
     sizes = {n: _frame_size(s) for n, s in sources.items()}
+    pans: dict[str, PanPath] = {}
+    pan_skipped: dict[str, str] = {}
+    if pan is not None:
+        for n in wanted:
+            try:
+                pans[n] = plan_pan(sources[n], sizes[n], pan)
+            except PanError as exc:
+                log.warning("no pan-away copy: %s", exc)
+                pan_skipped[n] = str(exc)
 
     staging = out.parent / f".{out.name}.building"
     old = out.parent / f".{out.name}.old"
@@ -437,7 +487,7 @@ def build_testset(
                 raise TestsetError(f"{leftover}: left from an earlier build but not a test set; remove it")
             shutil.rmtree(leftover)
     staging.mkdir(parents=True)
-    order = [n for name in wanted for n in (name, splices[name].name)]
+    order = [n for name in wanted for n in (name, splices[name].name, *([name + PAN_SUFFIX] if name in pans else []))]
     marker = {
         "kind": MARKER_KIND,
         "source_root": str(roots[0]) if len(roots) == 1 else [str(r) for r in roots],
@@ -457,10 +507,12 @@ def build_testset(
             }
             for s in splices.values()
         },
+        "pan_plan": None if pan is None else {k: getattr(pan, k) for k in pan.__dataclass_fields__},
+        "pan_skipped": pan_skipped,
         "complete": False,
     }
     (staging / MARKER).write_text(json.dumps(marker, indent=2) + "\n", encoding="utf-8")
-    total = sum(2 * len(s) + splices[n].length for n, s in sources.items())
+    total = sum(2 * len(s) + splices[n].length + (len(s) if n in pans else 0) for n, s in sources.items())
     try:
         with tqdm(total=total, desc="testset", unit="frame", disable=not progress, leave=False) as bar:
             for name in wanted:
@@ -477,6 +529,8 @@ def build_testset(
                     plan,
                     bar,
                 )
+                if pan is not None and name in pans:
+                    _write_pan(seq, pans[name], staging / (name + PAN_SUFFIX), clip_root[name], pan, bar)
     except (OSError, DatasetError) as exc:
         shutil.rmtree(staging, ignore_errors=True)
         raise TestsetError(f"building {staging}: {exc}") from exc
@@ -525,6 +579,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "dev: every non-test clip of the sources (train + validation, 33 clips of ../shared), each with a "
         "cut-away copy, so run-time choices can be judged on absences from many videos",
     )
+    parser.add_argument(
+        "--pan-away",
+        action="store_true",
+        help="also write a pan-away copy of each video (<name>_pan): a camera half the frame's size follows the "
+        "target lazily, turns away so it leaves across the edge for up to 30 frames, and turns back "
+        "(tracker/panaway.py); e.g. tu3-follow testset --split dev --pan-away --out runs/devpan",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -538,7 +599,11 @@ def run(args: argparse.Namespace) -> int:
     names_wanted = fixed if fixed is not None else [n for n in clip_names(sources) if not is_test(n)]
     try:
         names = build_testset(
-            sources, args.out, names_wanted, progress=not getattr(args, "no_progress", False)
+            sources,
+            args.out,
+            names_wanted,
+            pan=PanPlan() if getattr(args, "pan_away", False) else None,
+            progress=not getattr(args, "no_progress", False),
         )
     except TestsetError as exc:
         print(f"testset: {exc}", file=sys.stderr)
