@@ -323,3 +323,20 @@ def test_split_aerial_keeps_the_aerial_test_videos_only() -> None:
     name = sorted(AERIAL_TEST_VIDEOS)[0]
     seqs = [fake_sequence(3), Sequence(name, (Path("1.jpg"),), np.zeros((1, 4)), np.zeros(1, bool))]
     assert [s.name for s in in_split(seqs, "aerial")] == [name]
+
+
+def test_split_judges_a_copy_by_the_clip_it_was_made_from() -> None:
+    """A cut-away or pan-away copy of a test video is test data: `--split dev` must drop it."""
+    from tracker.eval_cli import in_split
+    from tracker.training.split import AERIAL_TEST_VIDEOS
+
+    test_clip = sorted(AERIAL_TEST_VIDEOS)[0]
+    frame, box, gone = (Path("1.jpg"),), np.zeros((1, 4)), np.zeros(1, bool)
+    seqs = [
+        Sequence("person12_1_pan", frame, box, gone, {"testset_clip": "person12_1"}),
+        Sequence(test_clip + "_pan", frame, box, gone, {"testset_clip": test_clip}),
+        Sequence(test_clip + "_cut", frame, box, gone, {"testset_clip": test_clip}),
+    ]
+    assert [s.name for s in in_split(seqs, "dev")] == ["person12_1_pan"]
+    assert [s.name for s in in_split(seqs, "aerial")] == [test_clip + "_pan", test_clip + "_cut"]
+    assert [s.name for s in in_split(seqs, "validation")] == ["person12_1_pan"]  # a validation clip's copy
