@@ -426,6 +426,22 @@ def test_aerial_test_videos_never_train(sot_dir: Path) -> None:
     assert {"votlt_yamaha", "otb_Biker", "uavdt_S1001"} <= names  # real absences and cars from above train
 
 
+def test_a_copy_of_a_validation_or_test_clip_never_trains(tmp_path: Path) -> None:
+    """testset copies (<clip>_cut, <clip>_pan) carry their clip's name in meta_info.ini's testset_clip:
+    a copy of person12_1 validates, a copy of a test video is dropped, whatever the folder's name."""
+    test_clip = sorted(TEST_VIDEOS)[0]
+    root = tmp_path / "copies"
+    for name, clip in (("person12_1_pan", "person12_1"), (test_clip + "_pan", test_clip), ("bike1_pan", "bike1")):
+        folder = root / name
+        folder.mkdir(parents=True)
+        cv2.imwrite(str(folder / "00000001.jpg"), np.zeros((20, 20, 3), np.uint8))
+        (folder / "groundtruth.txt").write_text("1,2,3,4\n")
+        (folder / "meta_info.ini").write_text(f"[METAINFO]\ntestset_clip: {clip}\n")
+    train, val = load_sequences(root, None)
+    assert [s.name for s in train] == ["bike1_pan"]
+    assert [s.name for s in val] == ["person12_1_pan"]
+
+
 def test_missing_or_malformed_dataset_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(TrainingError, match="not found"):
         load_sequences(tmp_path / "nope", None)

@@ -114,10 +114,12 @@ def load_sequences(
         except DatasetError as exc:
             raise TrainingError(f"malformed dataset {root}: {exc}") from exc
         for s in seqs:
-            # By the project's fixed split, or by a clip's own meta_info.ini (the rendered set says so).
+            # By the project's fixed split, or by a clip's own meta_info.ini (the rendered set says so);
+            # a cut-away or pan-away copy (tracker/testset.py) by the clip it was made from.
             split = s.meta.get("split")
-            if not is_test(s.name) and split != "test":
-                (val if is_validation(s.name) or split == "validation" else train).append(s)
+            clip = s.meta.get("testset_clip", s.name)
+            if not is_test(clip) and split != "test":
+                (val if is_validation(clip) or split == "validation" else train).append(s)
     if not train:
         raise TrainingError(f"no training sequences in {', '.join(map(str, roots))}")
     return train, val
