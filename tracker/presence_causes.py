@@ -1,0 +1,127 @@
+"""Why bobby2 calls an absent target present: a measurement of where TNR goes.
+
+The counterpart of tracker/absence_causes.py. An absent frame called present has one of two causes,
+counted per video over the robust protocol's starts:
+
+- ``held``: the tracker never called the target lost since it went: the box slid onto something
+  else as the target left, and objectness stayed above the bar there;
+- ``relocked``: the tracker did call it lost, and then re-locked onto something (the re-lock gate let
+  it through).
+
+The two need different cures: ``held`` frames are objectness's (or the map's) failure while locked,
+``relocked`` ones the gate's. Measured 25 Dec 2026 on the 98 dev videos with the pan-away copies
+(tracker/panaway.py: the target leaves across the edge of the view for 14-34 frames), as-is starts,
+shipped runtime (AMD EPYC with VNNI): 1,851 absent frames, 400 called present (TNR 0.784), **340
+``held``** and 60 ``relocked``. The pan copies hold 233 of the held frames (building4_pan 34 of 34,
+otb_Bolt_pan 32 of 32, boat1_pan, group1_1_pan, otb_CarScale_pan and otb_Ironman_pan every absent
+frame), the cut copies most of the rest (building4_cut and car16_1_cut: the donor block's scene,
+all 30 frames); the re-locks are truck4_2_cut (26) and truck4_1_pan (25), small trucks among
+look-alikes.
+
+    tu3-follow testset --split dev --pan-away --out runs/devpan
+    python -m tracker.presence_causes --dataset runs/devpan --split dev --variants as-is
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+
+from tracker import dev_measure
+from tracker.datasets import Sequence as Clip
+
+
+@dataclass(frozen=True)
+class PresenceCauses:
+    """Counts of one video (summed over its runs) or of all of them (see the module docstring)."""
+
+    video: str
+    runs: int = 0
+    absent: int = 0  # annotated absent frames after the start
+    present_called: int = 0  # of those, called present by the tracker
+    held: int = 0  # ... without the target being called lost since it went
+    relocked: int = 0  # ... after a loss and a re-lock
+
+    def __add__(self, other: PresenceCauses) -> PresenceCauses:
+        sums = {f.name: getattr(self, f.name) + getattr(other, f.name) for f in fields(self) if f.name != "video"}
+        return PresenceCauses(self.video if self.video == other.video else "all", **sums)
+
+    @property
+    def tnr(self) -> float:
+        return 1.0 - self.present_called / self.absent if self.absent else float("nan")
+
+
+def count_run(tracker: object, clip: Clip, index: int, box: tuple[float, float, float, float]) -> PresenceCauses:
+    """Track `clip` from frame `index` with `box` and count why absent frames were called present.
+    Any tracker of the `tracker.base.Tracker` protocol: only its verdicts are read."""
+    from tracker.base import Tracker
+
+    if not isinstance(tracker, Tracker):
+        raise TypeError(f"presence causes need a tracker (init/update), not {type(tracker).__name__}")
+    tracker.init(clip.read_frame(index), box)
+    counts = {"runs": 1, "absent": 0, "present_called": 0, "held": 0, "relocked": 0}
+    lost_since_gone = False
+    for f in range(index + 1, len(clip)):
+        result = tracker.update(clip.read_frame(f))
+        if not clip.absent[f]:
+            lost_since_gone = False
+            continue
+        counts["absent"] += 1
+        if not result.present:
+            lost_since_gone = True
+            continue
+        counts["present_called"] += 1
+        counts["relocked" if lost_since_gone else "held"] += 1
+    return PresenceCauses(clip.name, **counts)
+
+
+def measure(
+    build: Callable[[], object], clips: Sequence[Clip], variants: str,
+    progress: Callable[[str], None] | None = None,
+) -> list[PresenceCauses]:
+    """Counts per video over the starts of `variants` (tracker/robust/variants.py names)."""
+    def said(row: PresenceCauses) -> None:
+        if progress is not None and row.absent:
+            progress(f"{row.video}: TNR {row.tnr:.3f}, {row.present_called} absent frames called present")
+
+    return dev_measure.measure(build, clips, variants, PresenceCauses, count_run, said)
+
+
+_COLUMNS = ("absent", "present_called", "held", "relocked")
+
+
+def format_table(rows: Sequence[PresenceCauses]) -> str:
+    """Per video with any absent frame called present, then all: the counts, and TNR."""
+    head = f"{'video':<26}{'runs':>5}" + "".join(f"{h:>10}" for h in ("absent", "present", "held", "relocked")) + f"{'TNR':>7}"
+    lines = [head, "-" * len(head)]
+    total = PresenceCauses("all")
+    for r in rows:
+        total = total + r
+        if r.present_called:
+            lines.append(f"{r.video:<26}{r.runs:>5}" + "".join(f"{getattr(r, c):>10}" for c in _COLUMNS) + f"{r.tnr:>7.3f}")
+    lines.append(f"{'all':<26}{total.runs:>5}" + "".join(f"{getattr(total, c):>10}" for c in _COLUMNS) + f"{total.tnr:>7.3f}")
+    lines.append("held = never called lost since the target went (the box slid onto something); relocked = called lost, "
+                 "then re-locked onto something")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m tracker.presence_causes",
+        description="Count why bobby2 called an absent target present: it held on to something as the target left, "
+        "or it re-locked onto something after a loss.",
+        epilog="example: python -m tracker.presence_causes --dataset runs/devpan --split dev --variants as-is",
+    )
+    dev_measure.add_arguments(parser, variants="quick")
+    args = parser.parse_args(argv)
+    return dev_measure.run(
+        args, "presence_causes",
+        lambda build, clips, variants: measure(build, clips, variants, progress=lambda line: print(line, file=sys.stderr)),
+        format_table,
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())
