@@ -30,7 +30,6 @@ goes") did not win it on dev without losing TNR or adding wrong frames.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
@@ -134,33 +133,21 @@ _HEADS = ("present", "absent", "motion", "colour", "appear", "confirm", "unseen"
 
 def format_table(rows: Sequence[AbsenceCauses]) -> str:
     """Per video with any absent-called frame, then all: the counts, and TPR."""
-    head = f"{'video':<26}{'runs':>5}" + "".join(f"{h:>10}" for h in _HEADS) + f"{'TPR':>7}"
-    lines = [head, "-" * len(head)]
-    total = AbsenceCauses("all")
-    for r in rows:
-        total = total + r
-        if r.absent_called:
-            lines.append(f"{r.video:<26}{r.runs:>5}" + "".join(f"{getattr(r, c):>10}" for c in _COLUMNS) + f"{r.tpr:>7.3f}")
-    lines.append(f"{'all':<26}{total.runs:>5}" + "".join(f"{getattr(total, c):>10}" for c in _COLUMNS) + f"{total.tpr:>7.3f}")
-    lines.append("refused = the re-lock gate said no (motion, colour, appearance); unseen = no detection with the target "
-                 "in the window; elsewhere = the window was not on it; findable = a normal window centred on the target "
-                 "would have detected it")
-    return "\n".join(lines)
+    return dev_measure.format_counts(
+        rows, AbsenceCauses("all"), _COLUMNS, _HEADS, "TPR", lambda r: r.tpr, lambda r: r.absent_called > 0,
+        "refused = the re-lock gate said no (motion, colour, appearance); unseen = no detection with the target "
+        "in the window; elsewhere = the window was not on it; findable = a normal window centred on the target "
+        "would have detected it",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m tracker.absence_causes",
-        description="Count why bobby2 called a present target absent (the gate refused it, no detection in the "
+    return dev_measure.main(
+        argv, "absence_causes",
+        "Count why bobby2 called a present target absent (the gate refused it, no detection in the "
         "window, the window elsewhere) and how often a window on the target would have found it.",
-        epilog="example: python -m tracker.absence_causes --dataset ../shared/data/sot --split dev --variants quick",
-    )
-    dev_measure.add_arguments(parser, variants="quick")
-    args = parser.parse_args(argv)
-    return dev_measure.run(
-        args, "absence_causes",
-        lambda build, clips, variants: measure(build, clips, variants, progress=lambda line: print(line, file=sys.stderr)),
-        format_table,
+        "python -m tracker.absence_causes --dataset ../shared/data/sot --split dev --variants quick",
+        measure, format_table,
     )
 
 

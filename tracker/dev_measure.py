@@ -21,6 +21,12 @@ from tracker.datasets import Sequence as Clip
 class Counts(Protocol):
     """A frozen dataclass of one video's counts that adds (runs of a video, or videos into "all")."""
 
+    @property
+    def video(self) -> str: ...
+
+    @property
+    def runs(self) -> int: ...
+
     def __add__(self, other: Any) -> Any: ...
 
 
@@ -86,3 +92,40 @@ def run(
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps([asdict(r) for r in rows], indent=2) + "\n", encoding="utf-8")  # type: ignore[call-overload]
     return 0
+
+
+def format_counts(
+    rows: Sequence[C], total: C, columns: Sequence[str], heads: Sequence[str], rate_head: str,
+    rate: Callable[[C], float], shown: Callable[[C], bool], legend: str,
+) -> str:
+    """A table of per-video counts: the rows `shown(row)` keeps, then `total` plus every row, each with
+    its `columns` (under `heads`) and `rate(row)`, then the `legend` line."""
+    head = f"{'video':<26}{'runs':>5}" + "".join(f"{h:>10}" for h in heads) + f"{rate_head:>7}"
+    lines = [head, "-" * len(head)]
+
+    def line(name: str, row: Any) -> str:
+        return f"{name:<26}{row.runs:>5}" + "".join(f"{getattr(row, c):>10}" for c in columns) + f"{rate(row):>7.3f}"
+
+    for r in rows:
+        total = total + r
+        if shown(r):
+            lines.append(line(r.video, r))
+    lines.append(line("all", total))
+    lines.append(legend)
+    return "\n".join(lines)
+
+
+def main(
+    argv: Sequence[str] | None, name: str, description: str, example: str,
+    measure_clips: Callable[..., list[C]], table: Callable[[Sequence[C]], str], variants: str = "quick",
+) -> int:
+    """The command line of a measurement module (``python -m tracker.<name>``): the shared arguments,
+    progress lines on stderr, the table on stdout. `measure_clips(build, clips, variants, progress=)`."""
+    parser = argparse.ArgumentParser(prog=f"python -m tracker.{name}", description=description, epilog=f"example: {example}")
+    add_arguments(parser, variants=variants)
+    args = parser.parse_args(argv)
+    return run(
+        args, name,
+        lambda build, clips, chosen: measure_clips(build, clips, chosen, progress=lambda text: print(text, file=sys.stderr)),
+        table,
+    )

@@ -24,7 +24,6 @@ look-alikes.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
@@ -90,36 +89,25 @@ def measure(
 
 
 _COLUMNS = ("absent", "present_called", "held", "relocked")
+_HEADS = ("absent", "present", "held", "relocked")
 
 
 def format_table(rows: Sequence[PresenceCauses]) -> str:
     """Per video with any absent frame called present, then all: the counts, and TNR."""
-    head = f"{'video':<26}{'runs':>5}" + "".join(f"{h:>10}" for h in ("absent", "present", "held", "relocked")) + f"{'TNR':>7}"
-    lines = [head, "-" * len(head)]
-    total = PresenceCauses("all")
-    for r in rows:
-        total = total + r
-        if r.present_called:
-            lines.append(f"{r.video:<26}{r.runs:>5}" + "".join(f"{getattr(r, c):>10}" for c in _COLUMNS) + f"{r.tnr:>7.3f}")
-    lines.append(f"{'all':<26}{total.runs:>5}" + "".join(f"{getattr(total, c):>10}" for c in _COLUMNS) + f"{total.tnr:>7.3f}")
-    lines.append("held = never called lost since the target went (the box slid onto something); relocked = called lost, "
-                 "then re-locked onto something")
-    return "\n".join(lines)
+    return dev_measure.format_counts(
+        rows, PresenceCauses("all"), _COLUMNS, _HEADS, "TNR", lambda r: r.tnr, lambda r: r.present_called > 0,
+        "held = never called lost since the target went (the box slid onto something); relocked = called lost, "
+        "then re-locked onto something",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m tracker.presence_causes",
-        description="Count why bobby2 called an absent target present: it held on to something as the target left, "
+    return dev_measure.main(
+        argv, "presence_causes",
+        "Count why bobby2 called an absent target present: it held on to something as the target left, "
         "or it re-locked onto something after a loss.",
-        epilog="example: python -m tracker.presence_causes --dataset runs/devpan --split dev --variants as-is",
-    )
-    dev_measure.add_arguments(parser, variants="quick")
-    args = parser.parse_args(argv)
-    return dev_measure.run(
-        args, "presence_causes",
-        lambda build, clips, variants: measure(build, clips, variants, progress=lambda line: print(line, file=sys.stderr)),
-        format_table,
+        "python -m tracker.presence_causes --dataset runs/devpan --split dev --variants as-is",
+        measure, format_table,
     )
 
 
