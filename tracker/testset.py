@@ -583,8 +583,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--pan-away",
         action="store_true",
         help="also write a pan-away copy of each video (<name>_pan): a camera half the frame's size follows the "
-        "target lazily, turns away so it leaves across the edge for up to 30 frames, and turns back "
-        "(tracker/panaway.py); e.g. tu3-follow testset --split dev --pan-away --out runs/devpan",
+        "target lazily, turns away so it leaves across the edge for up to 30 frames, and turns back; "
+        "e.g. tu3-follow testset --split dev --pan-away --out runs/devpan",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
