@@ -84,27 +84,15 @@ class PanPath:
     added: int
 
 
-def _held_centres(seq: Sequence) -> np.ndarray:
-    """The target's centre per frame, the last known one held through absent frames."""
-    centres = np.empty((len(seq), 2))
-    first = seq.first_present()
-    last = seq.boxes[first, :2] + seq.boxes[first, 2:] / 2.0
+def _held_boxes(seq: Sequence) -> np.ndarray:
+    """The target's box per frame, the last known one held through absent frames (from the first)."""
+    held = np.empty((len(seq), 4))
+    last = seq.boxes[seq.first_present()]
     for i, box in enumerate(seq.boxes):
         if np.all(np.isfinite(box)):
-            last = box[:2] + box[2:] / 2.0
-        centres[i] = last
-    return centres
-
-
-def _held_sizes(seq: Sequence) -> np.ndarray:
-    sizes = np.empty((len(seq), 2))
-    first = seq.first_present()
-    last = seq.boxes[first, 2:]
-    for i, box in enumerate(seq.boxes):
-        if np.all(np.isfinite(box)):
-            last = box[2:]
-        sizes[i] = last
-    return sizes
+            last = box
+        held[i] = last
+    return held
 
 
 def _ramp(n: int, turn: int, ramp: int, hold: int) -> np.ndarray:
@@ -145,7 +133,9 @@ def plan_pan(seq: Sequence, frame_size: tuple[int, int], plan: PanPlan) -> PanPa
     hold = min(plan.away_frames, int(math.floor(plan.away_fraction * n)))
     if hold < 1 or turn + 2 * plan.ramp_frames + hold > n:
         raise PanError(f"{seq.name}: {n} frames is too short to turn away and back (plan {plan})")
-    centres, sizes = _held_centres(seq), _held_sizes(seq)
+    held = _held_boxes(seq)
+    sizes = held[:, 2:]
+    centres = held[:, :2] + sizes / 2.0
     if np.any(sizes[first] >= (vw, vh)):
         raise PanError(f"{seq.name}: the target ({sizes[first][0]:.0f}x{sizes[first][1]:.0f} px) does not fit a {vw}x{vh} view")
     lo, hi = np.array([vw / 2.0, vh / 2.0]), np.array([W - vw / 2.0, H - vh / 2.0])
@@ -159,11 +149,10 @@ def plan_pan(seq: Sequence, frame_size: tuple[int, int], plan: PanPlan) -> PanPa
     # Where the view must be for the box to be out of it, per direction, over the away frames; the side
     # that needs the least clamping wins (ties in DIRECTIONS order).
     away = slice(turn + plan.ramp_frames, turn + plan.ramp_frames + hold)
+    reach = np.array([vw, vh]) / 2.0 + sizes / 2.0 + MARGIN_PX
     best: tuple[float, str, np.ndarray] | None = None
     for name, (dx, dy) in DIRECTIONS.items():
-        step = np.array([dx, dy], dtype=float)
-        reach = np.array([vw, vh]) / 2.0 + sizes / 2.0 + MARGIN_PX
-        goal = centres + step * reach
+        goal = centres + np.array([dx, dy], dtype=float) * reach
         clipped = np.clip(goal, lo, hi)
         short = float(np.abs(goal[away] - clipped[away]).sum())
         if best is None or short < best[0]:
