@@ -129,6 +129,13 @@ class Sequence:
     def __len__(self) -> int:
         return len(self.frame_paths)
 
+    @property
+    def source_clip(self) -> str:
+        """The clip this sequence was made from: its own name, or for a copy built by tracker/testset.py
+        (``<clip>_cut``, ``<clip>_pan``) its ``testset_clip`` meta field. The fixed split judges this name,
+        so a copy of a test video is test data under any folder name."""
+        return self.meta.get("testset_clip", self.name)
+
     def first_present(self) -> int:
         """Index of the first frame where the target is visible (where a tracker is initialised)."""
         present = np.flatnonzero(~self.absent)

@@ -23,8 +23,7 @@ SPLITS = ("train", "validation", "dev", "test", "aerial")
 def in_split(sequences: list[Sequence], split: str | None) -> list[Sequence]:
     """The sequences of one part of tracker/training/split.py's fixed split (all when `split` is None).
 
-    A copy built by tracker/testset.py (``<clip>_cut``, ``<clip>_pan``) belongs where its clip does
-    (its ``testset_clip`` meta field): a copy of a test video is test data under any name."""
+    A copy built by tracker/testset.py belongs where the clip it was made from does (`Sequence.source_clip`)."""
     if split is None:
         return sequences
     from tracker.training.split import AERIAL_TEST_VIDEOS, is_test, is_validation
@@ -36,7 +35,7 @@ def in_split(sequences: list[Sequence], split: str | None) -> list[Sequence]:
         "test": is_test,
         "aerial": lambda n: n in AERIAL_TEST_VIDEOS,
     }[split]
-    chosen = [s for s in sequences if keep(s.meta.get("testset_clip", s.name))]
+    chosen = [s for s in sequences if keep(s.source_clip)]
     if not chosen:
         raise DatasetError(f"--split {split}: none of the {len(sequences)} sequences belongs to it")
     return chosen

@@ -117,7 +117,7 @@ def load_sequences(
             # By the project's fixed split, or by a clip's own meta_info.ini (the rendered set says so);
             # a cut-away or pan-away copy (tracker/testset.py) by the clip it was made from.
             split = s.meta.get("split")
-            clip = s.meta.get("testset_clip", s.name)
+            clip = s.source_clip
             if not is_test(clip) and split != "test":
                 (val if is_validation(clip) or split == "validation" else train).append(s)
     if not train:
