@@ -18,15 +18,17 @@ from tracker.testset import MARKER, build_testset
 W, H, N = 320, 180, 100
 
 
-def _square_clip(root: Path, name: str, side: int = 10, start: tuple[int, int] = (200, 90)) -> Path:
-    """A clip whose target, a white square, drifts right 0.4 px a frame over dark noise."""
+def _square_clip(
+    root: Path, name: str, side: int = 10, start: tuple[int, int] = (200, 90), drift: float = 0.4
+) -> Path:
+    """A clip whose target, a white square, drifts right `drift` px a frame over dark noise."""
     rng = np.random.default_rng(0)
     folder = root / name
     folder.mkdir(parents=True)
     lines = []
     for i in range(N):
         image = rng.integers(0, 60, (H, W, 3), dtype=np.uint8)
-        x, y = int(start[0] + 0.4 * i), start[1]
+        x, y = int(start[0] + drift * i), start[1]
         image[y : y + side, x : x + side] = 255
         cv2.imwrite(str(folder / f"{i + 1:08d}.jpg"), image, [cv2.IMWRITE_JPEG_QUALITY, 98])
         lines.append(f"{x},{y},{side},{side}")
@@ -62,7 +64,7 @@ def test_labels_match_what_the_view_shows(tmp_path: Path) -> None:
         assert image.shape[:2] == (path.view[1], path.view[0])
         white = int((image.min(axis=2) > 180).sum())
         if path.absent[i]:
-            assert white < 0.5 * 100, f"frame {i}: labelled absent but {white} target pixels in view"
+            assert white < plan.visible_fraction * 100, f"frame {i}: labelled absent but {white} target pixels in view"
         else:
             assert _white_fraction(image, path.boxes[i]) > 0.9, f"frame {i}: the box misses the square"
 
@@ -92,5 +94,10 @@ def test_a_clip_too_short_or_without_room_is_refused_with_the_reason(tmp_path: P
     # A view as large as the frame cannot turn anything out of it.
     with pytest.raises(PanError, match="no room"):
         plan_pan(seq, (W, H), PanPlan(view_fraction=1.0))
+    # A large target near the middle: the best turn (left) still leaves a quarter of it in view, which
+    # is a target partly in view, not an absent one (under 15 %, GOT-10k's cover level 0-1, is absent).
+    middle = load_got10k_sequence(_square_clip(tmp_path, "middle", side=40, start=(150, 70), drift=0.0))
+    with pytest.raises(PanError, match="no room"):
+        plan_pan(middle, (W, H), PanPlan())
     with pytest.raises(PanError, match="view_fraction"):
         PanPlan(view_fraction=0.0)

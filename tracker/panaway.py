@@ -18,7 +18,11 @@ makes one from every clip:
   room, far enough that the whole box is out of view; it stays away for `away_frames` (at most
   `away_fraction` of the clip) and turns back over `ramp_frames`;
 - a frame is absent when less than `visible_fraction` of the box is inside the view (the box is
-  clipped to the view otherwise); the source's own absent frames stay absent.
+  clipped to the view otherwise); the source's own absent frames stay absent. 0.15 follows GOT-10k,
+  whose absent frames are cover level 0 and whose level 1 is a sliver of up to 15 %: at 0.5 (until
+  26 Dec 2026) four dev clips without room to turn the target fully out (boat1, car16_1,
+  uav123_boat5, vot_bag) had up to 24-30 frames labelled absent with a third to a half of the target
+  in plain view, and a tracker that kept its box on it was counted as following the scene.
 
 The translation is in whole pixels, so a frame-to-frame registration (phase correlation) recovers
 it exactly where a real camera would also rotate, zoom and see parallax: a camera-motion method
@@ -54,7 +58,7 @@ class PanPlan:
     away_frames: int = 30
     away_fraction: float = 0.2
     ramp_frames: int = 5
-    visible_fraction: float = 0.5
+    visible_fraction: float = 0.15
 
     def __post_init__(self) -> None:
         for key in ("view_fraction", "follow_gain", "turn_fraction", "away_fraction", "visible_fraction"):
