@@ -150,6 +150,17 @@ class Bobby2Params:
     colour_bar_fraction: float = 0.5
     """A box passes the colour check at ring + fraction x (target - ring) of the init frame's scores."""
 
+    # --- patches: is the box still the target or the scene it slid onto (tracker/bobby2/patches.py) ---
+    patch_check: bool = False
+    """While tracked, TLD's nearest-neighbour patch model judges the reported box: `patch_drift_frames`
+    tracked frames in a row whose relative similarity is below `patch_bar` end the track (the box
+    slid onto the scene or a look-alike as the target left), and a re-lock candidate (also after a
+    dip) must reach the bar."""
+    patch_bar: float = 0.45
+    """Relative similarity (0..1, 0.5 = as near the surround as the target) a box needs."""
+    patch_drift_frames: int = 5
+    """Consecutive tracked frames below `patch_bar` that end the track."""
+
     # --- search geometry and map-head post-processing (SiamRPN++ / NanoTrack) ---
     context_amount: float | None = None
     """Context factor c of the square crop; None = the model's value."""
@@ -243,6 +254,7 @@ class Bobby2Params:
             "relock_appearance",
             "relock_quantile",
             "colour_bar_fraction",
+            "patch_bar",
         ):
             v = getattr(self, name)
             if v is not None and not (0.0 <= v <= 1.0):
@@ -273,6 +285,8 @@ class Bobby2Params:
             raise bad("relock_motion_speed", "must be a finite number >= 0 (target sizes per second)")
         if not (self.frame_rate > 0 and math.isfinite(self.frame_rate)):
             raise bad("frame_rate", "must be a finite number > 0 (frames per second)")
+        if self.patch_drift_frames < 1:
+            raise bad("patch_drift_frames", "must be >= 1")
         if self.relock_history < 1:
             raise bad("relock_history", "must be >= 1")
 

@@ -41,6 +41,7 @@ from tracker.base import Box, TrackerError, TrackerUnavailable, TrackResult, che
 from tracker.bobby2.buffer import ExemplarBuffer
 from tracker.bobby2.colour import ColourModel
 from tracker.bobby2.params import Bobby2Params
+from tracker.bobby2.patches import PatchModel
 from tracker.bobby2.postprocess import MapDecoder, Proposal, decode_box
 from tracker.crop import box_from_crop, context_side, crop_square
 from tracker.model_io import METADATA_KEY, ModelSpec, model_paths, wide_path
@@ -264,6 +265,7 @@ class RelockGate:
         coarse: bool = False,
         dip: bool = False,
         colours: Callable[[], bool] | None = None,
+        patches: Callable[[], bool] | None = None,
     ) -> GateVerdict:
         """Judge one detection above the objectness bar; `similarity()` and `colours()` run only when
         they are needed. `colours()` says whether the candidate holds the target's colours (the colour
@@ -288,6 +290,9 @@ class RelockGate:
         if colours is not None and not colours():
             self.miss()
             return GateVerdict(False, False, "colours of the surround, not the target")
+        if patches is not None and not patches():
+            self.miss()
+            return GateVerdict(False, False, "patches: nearer the surround seen while tracking than the target")
         if dip:
             self.miss()
             return GateVerdict(True, False, "")
@@ -417,6 +422,7 @@ class Bobby2Tracker:
                             "`python -m tracker.training.resize --model %s --wide`)", name, wpath, stem)
         self.gate = RelockGate(params)
         self.colour = ColourModel(bar_fraction=params.colour_bar_fraction)
+        self.patches = PatchModel() if params.patch_check else None
         self.last_timings: dict[str, float] = {}
         self._initialised = False
         self._reset_state((0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 0.0))
@@ -430,6 +436,8 @@ class Bobby2Tracker:
         self._frame = 0  # frames since init; reset per sequence
         self._last_tracked_frame = 0
         self._last_tracked_center = center
+        self._good = (center, size)  # the belief when the patch model last called its box the target
+        self._drift = 0  # tracked frames in a row the patch model called the box the surround
         self._lost = 0
         self._scan = 0
         self._look_side = 0.0  # side of the next close look at a candidate (0: the normal window)
@@ -496,6 +504,8 @@ class Bobby2Tracker:
         self.buffer.reset(first)
         self.gate.reset()
         self.colour.fit(frame, (x, y, w, h))
+        if self.patches is not None:
+            self.patches.fit(frame, (x, y, w, h))
         for zf in jittered:
             self.gate.calibrate(_cosine(zf, first))
         self._initialised = True
@@ -708,6 +718,7 @@ class Bobby2Tracker:
                 coarse=widened or side > _COARSE * normal_side,
                 dip=self._lost <= p.redetect_patience and not confirming,
                 colours=(lambda: self.colour.check(frame, cand).passed) if p.colour_gate else None,
+                patches=self._patch_passes(frame, cand),
             )
             present, reason = verdict.accept, verdict.reason
             self.last_refusal = reason
@@ -724,7 +735,8 @@ class Bobby2Tracker:
             if relocking and self._lost > p.redetect_patience:
                 self.buffer.restart_cadence()  # a re-found target earns its way into the buffer again
             self._accept(prop, center, scale, X, W, H, relocking, widened)
-        else:
+            present = not self._drifted(frame, W, H, relocking)
+        if not present:
             if self._lost == 0:
                 self.gate.lose(self._last_tracked_center, self._size)
                 log.debug("%s: target lost at frame %d (objectness %.3f)", self.name, self._frame, obj)
@@ -734,11 +746,19 @@ class Bobby2Tracker:
         t4 = self._timer()
 
         self.buffer.tick()
-        if present and self.buffer.refresh_due() and obj >= p.refresh_obj_threshold and prop.peak >= p.refresh_peak_threshold:
+        if (
+            present
+            and self.buffer.refresh_due()
+            and obj >= p.refresh_obj_threshold
+            and prop.peak >= p.refresh_peak_threshold
+            and self._drift == 0  # never a view of a box the patch model doubts
+        ):
             zf = self.exemplar_features(frame, self._box())
             self.buffer.push(zf)
             self.gate.calibrate(_cosine(zf, self.buffer.zbuf[0, 0]))
             self._refreshed = True
+        if present and self.patches is not None and obj >= p.refresh_obj_threshold and self._drift == 0:
+            self.patches.learn(frame, self._reported_box(W, H))
         t5 = self._timer()
         self._last_track_seconds = t5 - t0
         self.last_timings = {
@@ -750,6 +770,41 @@ class Bobby2Tracker:
         }
         box = self._clipped(shown, W, H) if shown is not None else self._reported_box(W, H)
         return TrackResult(box, obj, present)
+
+    def _patch_passes(self, frame: np.ndarray, cand: Box) -> Callable[[], bool] | None:
+        """The re-lock gate's patch question for `cand` (None when the patch check is off)."""
+        model = self.patches
+        if model is None:
+            return None
+        bar = self.params.patch_bar
+
+        def passes() -> bool:
+            sr = model.similarity(frame, cand)
+            return sr is None or sr >= bar
+
+        return passes
+
+    def _drifted(self, frame: np.ndarray, W: int, H: int, relocking: bool) -> bool:
+        """True when the patch model has called the tracked box the surround for `patch_drift_frames`
+        frames in a row: the belief goes back to where it last called it the target, and the track
+        ends there (the box slid off a target that left; the re-lock gate takes over)."""
+        model, p = self.patches, self.params
+        if model is None:
+            return False
+        sr = None if relocking else model.similarity(frame, self._reported_box(W, H))
+        if sr is None or sr >= p.patch_bar:  # a re-lock passed the gate's own patch check
+            self._drift, self._good = 0, (self._center, self._size)
+            return False
+        self._drift += 1
+        if self._drift < p.patch_drift_frames:
+            return False
+        log.debug("%s: frame %d box nearer the surround than the target for %d frames (Sr %.3f): lost",
+                  self.name, self._frame, self._drift, sr)
+        self.last_refusal = f"patches: box nearer the surround for {self._drift} frames"
+        self._center, self._size = self._good
+        self._last_tracked_center = self._center
+        self._drift = 0
+        return True
 
     def _similarity_of(self, frame: np.ndarray, cand: Box, home: HomeLook | None) -> Callable[[], float]:
         """The re-lock gate's appearance question for `cand`: the home look's answer when it judged

@@ -1,0 +1,123 @@
+"""A nearest-neighbour patch model of the target and of what surrounded it: is a box still the target?
+
+The network's objectness stays at 0.9-1.0 when the box slides off a target that leaves the view onto
+the scene or a look-alike (the dev split's pan-away copies: building4, otb_CarScale, group1_1), and
+its exemplar features score that box as high as the target (tracker/presence_causes.py). This is
+TLD's object model (Kalal et al., "Tracking-Learning-Detection", TPAMI 2012): small normalised grey
+patches of the confidently tracked target (positives) and of its surround (negatives), and a box's
+*relative similarity* Sr = S+ / (S+ + S-), S being the best normalised cross-correlation (mapped to
+0..1) with either set. A box on the target is nearer its own past views; one on the scene the target
+was seen against is nearer the negatives. Built from the operator's box (nine views shifted by 5 %,
+sixteen surround samples), then learned from every `LEARN_EVERY`-th confidently tracked frame whose
+box is clearly the target's (Sr >= `LEARN_BAR`), so it follows a target that turns. numpy + OpenCV.
+
+Measured 26 Dec 2026 on the 97 dev videos with their cut and pan copies, one as-is start each
+(shipped runtime, the model only watching): Sr of the reported box on the target (IoU >= 0.3, 16,134
+frames) q05 0.487, median 0.549; on a box held on something else while the target was out of view
+(278 frames) median 0.456; below 0.45: 1.0 % of on-target frames, 49 % of held ones.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from tracker.base import Box
+
+#: Patch side (pixels): TLD's 15x15, small enough that a 10-px target fills it, cheap to compare.
+PATCH = 15
+#: A box is learned from only when it is clearly more like the target than its surround.
+LEARN_BAR = 0.5
+#: Learn from every this-many-th tracked frame offered (neighbouring frames add nothing new).
+LEARN_EVERY = 5
+#: Views kept: the operator's nine for good, the newest learned ones after them.
+INIT_VIEWS = 9
+MAX_POSITIVES = 50
+MAX_NEGATIVES = 200
+#: Surround samples per learned frame: a box of the target's size 1-2.5 sizes away, inside the frame.
+RING_SAMPLES = 8
+
+
+def patch_of(frame: np.ndarray, box: Box) -> np.ndarray | None:
+    """`box`'s pixels (clipped to the frame) as a zero-mean unit-norm PATCH x PATCH grey vector;
+    None when too little of it is in the frame or it is flat (no texture to correlate)."""
+    H, W = frame.shape[:2]
+    x, y, w, h = box
+    x1, y1 = max(int(round(x)), 0), max(int(round(y)), 0)
+    x2, y2 = min(int(round(x + w)), W), min(int(round(y + h)), H)
+    if x2 - x1 < 2 or y2 - y1 < 2:
+        return None
+    region = frame[y1:y2, x1:x2]
+    grey = cv2.cvtColor(region, cv2.COLOR_BGR2GRAY) if region.ndim == 3 else region
+    p = cv2.resize(grey, (PATCH, PATCH), interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
+    p -= p.mean()
+    n = float(np.linalg.norm(p))
+    return p / n if n > 1e-3 else None
+
+
+class PatchModel:
+    """Positive and negative patches of one target; `similarity` is TLD's relative similarity."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self._seed = seed
+        self._rng = np.random.default_rng(seed)
+        self._pos: list[np.ndarray] = []
+        self._neg: list[np.ndarray] = []
+        self._offered = 0
+
+    def fit(self, frame: np.ndarray, box: Box) -> None:
+        """Start over from the operator's box in its frame (deterministic: the ring is seeded)."""
+        self._rng = np.random.default_rng(self._seed)
+        x, y, w, h = box
+        shifts = [(dx, dy) for dx in (-0.05, 0.0, 0.05) for dy in (-0.05, 0.0, 0.05)]
+        self._pos = [p for p in (patch_of(frame, (x + dx * w, y + dy * h, w, h)) for dx, dy in shifts) if p is not None]
+        self._neg = self._ring(frame, box, 2 * RING_SAMPLES)
+        self._offered = 0
+
+    @property
+    def ready(self) -> bool:
+        return bool(self._pos) and bool(self._neg)
+
+    def similarity(self, frame: np.ndarray, box: Box) -> float | None:
+        """Sr of `box` in 0..1 (0.5: as near the surround as the target); None when it cannot say."""
+        if not self.ready:
+            return None
+        p = patch_of(frame, box)
+        if p is None:
+            return None
+        s_pos = (float(np.max(np.stack(self._pos) @ p)) + 1.0) / 2.0
+        s_neg = (float(np.max(np.stack(self._neg) @ p)) + 1.0) / 2.0
+        return s_pos / (s_pos + s_neg) if s_pos + s_neg > 0 else 0.5
+
+    def learn(self, frame: np.ndarray, box: Box) -> bool:
+        """Offer a confidently tracked box; every LEARN_EVERY-th offer whose Sr >= LEARN_BAR adds it
+        and RING_SAMPLES of its surround. True when it learned."""
+        self._offered += 1
+        if self._offered % LEARN_EVERY:
+            return False
+        sr = self.similarity(frame, box)
+        p = patch_of(frame, box)
+        if sr is None or p is None or sr < LEARN_BAR:
+            return False
+        self._pos.append(p)
+        if len(self._pos) > MAX_POSITIVES:
+            del self._pos[INIT_VIEWS]
+        self._neg.extend(self._ring(frame, box, RING_SAMPLES))
+        del self._neg[:-MAX_NEGATIVES]
+        return True
+
+    def _ring(self, frame: np.ndarray, box: Box, n: int) -> list[np.ndarray]:
+        """Up to `n` patches of the target's size around `box` (1-2.5 sizes away, inside the frame)."""
+        H, W = frame.shape[:2]
+        x, y, w, h = box
+        out = []
+        for _ in range(n):
+            a, d = self._rng.uniform(0.0, 2.0 * math.pi), self._rng.uniform(1.0, 2.5)
+            nx, ny = x + math.cos(a) * d * w, y + math.sin(a) * d * h
+            if nx >= 0 and ny >= 0 and nx + w <= W and ny + h <= H:
+                p = patch_of(frame, (nx, ny, w, h))
+                if p is not None:
+                    out.append(p)
+        return out
