@@ -197,7 +197,8 @@ def test_the_one_slot_graph_is_nanotrack(name: str, stem255: Path, nano_dir: Pat
 
 
 NANO_CONFIG = dict(beta_max=1, anchor_slots=1, xi=0, presence_threshold=0.0, relock_appearance=None,
-                   colour_gate=False, penalty_k=0.055, window_influence=0.455, size_lr=0.37, min_size=10.0)
+                   colour_gate=False, patch_check=False, penalty_k=0.055, window_influence=0.455, size_lr=0.37,
+                   min_size=10.0)
 
 
 @pytest.mark.slow

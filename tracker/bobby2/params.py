@@ -151,15 +151,29 @@ class Bobby2Params:
     """A box passes the colour check at ring + fraction x (target - ring) of the init frame's scores."""
 
     # --- patches: is the box still the target or the scene it slid onto (tracker/bobby2/patches.py) ---
-    patch_check: bool = False
-    """While tracked, TLD's nearest-neighbour patch model judges the reported box: `patch_drift_frames`
-    tracked frames in a row whose relative similarity is below `patch_bar` end the track (the box
-    slid onto the scene or a look-alike as the target left), and a re-lock candidate (also after a
-    dip) must reach the bar."""
+    patch_check: bool = True
+    """TLD's nearest-neighbour patch model judges the box: `patch_drift_frames` tracked frames in a
+    row whose relative similarity is below `patch_bar` end the track (the box slid onto the scene
+    or a look-alike as the target left the view, objectness still 0.9-1.0), and those boxes become
+    negatives; a re-lock candidate while lost no longer than `redetect_patience` must reach the bar
+    (else the box just let go is re-locked as a dip). Measured 26 Dec on the 97 dev videos with
+    their cut and pan-away copies, 7 quick starts (AMD EPYC with VNNI), minus off: AO +0.004
+    [-0.001, +0.009], TPR -0.001 [-0.007, +0.006], **TNR +0.048 [+0.011, +0.098]**, wrong -0.004
+    [-0.012, +0.000]; clips as they are AO +0.000, cut copies +0.005, pan copies +0.006
+    (otb_Surfer_pan +0.14, Crossing_cut +0.13, building4_pan +0.08; truck4_2_cut -0.07). Variants
+    measured and not kept (same protocol): moving the belief back to where the box was last the
+    target (truck4_2's 7-px truck moved on and fell outside the motion disc: TPR -0.009), judging
+    every re-lock candidate (the target refused for good after a false drift: TPR -0.010), learning
+    only from boxes at Sr >= 0.5 (the model went stale as wakeboard7's rider grew from 4 to 18 px:
+    TPR -0.008), 8 drift frames or a bar of 0.43 (TNR +0.042 / +0.039, TPR no better)."""
     patch_bar: float = 0.45
-    """Relative similarity (0..1, 0.5 = as near the surround as the target) a box needs."""
+    """Relative similarity (0..1, 0.5 = as near the surround as the target) a box needs; also the
+    bar a tracked box must reach to be learned from. Below it: 1.0 % of on-target frames, 49 % of
+    held ones (patches.py's docstring)."""
     patch_drift_frames: int = 5
-    """Consecutive tracked frames below `patch_bar` that end the track."""
+    """Consecutive tracked frames below `patch_bar` that end the track: a dip of a frame or two is a
+    turn or a blur (watching the shipped runtime on the 97 dev videos, as-is starts, 3 frames in a
+    row below the bar happened on 30 on-target frames, 5 on 9)."""
 
     # --- search geometry and map-head post-processing (SiamRPN++ / NanoTrack) ---
     context_amount: float | None = None

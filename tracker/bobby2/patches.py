@@ -9,17 +9,20 @@ patches of the confidently tracked target (positives) and of its surround (negat
 0..1) with either set. A box on the target is nearer its own past views; one on the scene the target
 was seen against is nearer the negatives. Built from the operator's box (nine views shifted by 5 %,
 sixteen surround samples), then learned from every `LEARN_EVERY`-th confidently tracked frame whose
-box is clearly the target's (Sr >= `LEARN_BAR`), so it follows a target that turns. numpy + OpenCV.
+box passes the tracker's bar, so it follows a target that turns or grows; the boxes of a track that
+drifted are added as negatives (TLD's N-expert). numpy + OpenCV, about 30 us a question here.
 
 Measured 26 Dec 2026 on the 97 dev videos with their cut and pan copies, one as-is start each
 (shipped runtime, the model only watching): Sr of the reported box on the target (IoU >= 0.3, 16,134
 frames) q05 0.487, median 0.549; on a box held on something else while the target was out of view
-(278 frames) median 0.456; below 0.45: 1.0 % of on-target frames, 49 % of held ones.
+(278 frames) median 0.456; below 0.45: 1.0 % of on-target frames, 49 % of held ones. How the tracker
+uses it and what that bought: `Bobby2Params.patch_check`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -28,8 +31,6 @@ from tracker.base import Box
 
 #: Patch side (pixels): TLD's 15x15, small enough that a 10-px target fills it, cheap to compare.
 PATCH = 15
-#: A box is learned from only when it is clearly more like the target than its surround.
-LEARN_BAR = 0.5
 #: Learn from every this-many-th tracked frame offered (neighbouring frames add nothing new).
 LEARN_EVERY = 5
 #: Views kept: the operator's nine for good, the newest learned ones after them.
@@ -38,6 +39,12 @@ MAX_POSITIVES = 50
 MAX_NEGATIVES = 200
 #: Surround samples per learned frame: a box of the target's size 1-2.5 sizes away, inside the frame.
 RING_SAMPLES = 8
+
+
+def _rows(patches: Sequence[np.ndarray | None]) -> np.ndarray:
+    """The patches that exist, one per row."""
+    kept = [p for p in patches if p is not None]
+    return np.stack(kept) if kept else np.empty((0, PATCH * PATCH), np.float32)
 
 
 def patch_of(frame: np.ndarray, box: Box) -> np.ndarray | None:
@@ -63,8 +70,10 @@ class PatchModel:
     def __init__(self, seed: int = 0) -> None:
         self._seed = seed
         self._rng = np.random.default_rng(seed)
-        self._pos: list[np.ndarray] = []
-        self._neg: list[np.ndarray] = []
+        # One row per patch (stacked once per learned frame, not per question: a question is two
+        # small matrix-vector products).
+        self._pos = np.empty((0, PATCH * PATCH), np.float32)
+        self._neg = np.empty((0, PATCH * PATCH), np.float32)
         self._offered = 0
 
     def fit(self, frame: np.ndarray, box: Box) -> None:
@@ -72,13 +81,13 @@ class PatchModel:
         self._rng = np.random.default_rng(self._seed)
         x, y, w, h = box
         shifts = [(dx, dy) for dx in (-0.05, 0.0, 0.05) for dy in (-0.05, 0.0, 0.05)]
-        self._pos = [p for p in (patch_of(frame, (x + dx * w, y + dy * h, w, h)) for dx, dy in shifts) if p is not None]
-        self._neg = self._ring(frame, box, 2 * RING_SAMPLES)
+        self._pos = _rows([patch_of(frame, (x + dx * w, y + dy * h, w, h)) for dx, dy in shifts])
+        self._neg = _rows(self._ring(frame, box, 2 * RING_SAMPLES))
         self._offered = 0
 
     @property
     def ready(self) -> bool:
-        return bool(self._pos) and bool(self._neg)
+        return len(self._pos) > 0 and len(self._neg) > 0
 
     def similarity(self, frame: np.ndarray, box: Box) -> float | None:
         """Sr of `box` in 0..1 (0.5: as near the surround as the target); None when it cannot say."""
@@ -87,26 +96,29 @@ class PatchModel:
         p = patch_of(frame, box)
         if p is None:
             return None
-        s_pos = (float(np.max(np.stack(self._pos) @ p)) + 1.0) / 2.0
-        s_neg = (float(np.max(np.stack(self._neg) @ p)) + 1.0) / 2.0
+        s_pos = (float(np.max(self._pos @ p)) + 1.0) / 2.0
+        s_neg = (float(np.max(self._neg @ p)) + 1.0) / 2.0
         return s_pos / (s_pos + s_neg) if s_pos + s_neg > 0 else 0.5
 
-    def learn(self, frame: np.ndarray, box: Box) -> bool:
-        """Offer a confidently tracked box; every LEARN_EVERY-th offer whose Sr >= LEARN_BAR adds it
+    def learn(self, frame: np.ndarray, box: Box, bar: float) -> bool:
+        """Offer a confidently tracked box; every LEARN_EVERY-th offer whose Sr >= `bar` adds it
         and RING_SAMPLES of its surround. True when it learned."""
         self._offered += 1
         if self._offered % LEARN_EVERY:
             return False
         sr = self.similarity(frame, box)
         p = patch_of(frame, box)
-        if sr is None or p is None or sr < LEARN_BAR:
+        if sr is None or p is None or sr < bar:
             return False
-        self._pos.append(p)
+        self._pos = np.vstack([self._pos, p[None]])
         if len(self._pos) > MAX_POSITIVES:
-            del self._pos[INIT_VIEWS]
-        self._neg.extend(self._ring(frame, box, RING_SAMPLES))
-        del self._neg[:-MAX_NEGATIVES]
+            self._pos = np.delete(self._pos, INIT_VIEWS, axis=0)
+        self._neg = np.vstack([self._neg, _rows(self._ring(frame, box, RING_SAMPLES))])[-MAX_NEGATIVES:]
         return True
+
+    def add_negatives(self, patches: Sequence[np.ndarray | None]) -> None:
+        """Patches (`patch_of`) known not to be the target: the boxes of a track that drifted."""
+        self._neg = np.vstack([self._neg, _rows(patches)])[-MAX_NEGATIVES:]
 
     def _ring(self, frame: np.ndarray, box: Box, n: int) -> list[np.ndarray]:
         """Up to `n` patches of the target's size around `box` (1-2.5 sizes away, inside the frame)."""

@@ -41,7 +41,7 @@ from tracker.base import Box, TrackerError, TrackerUnavailable, TrackResult, che
 from tracker.bobby2.buffer import ExemplarBuffer
 from tracker.bobby2.colour import ColourModel
 from tracker.bobby2.params import Bobby2Params
-from tracker.bobby2.patches import PatchModel
+from tracker.bobby2.patches import PatchModel, patch_of
 from tracker.bobby2.postprocess import MapDecoder, Proposal, decode_box
 from tracker.crop import box_from_crop, context_side, crop_square
 from tracker.model_io import METADATA_KEY, ModelSpec, model_paths, wide_path
@@ -436,8 +436,8 @@ class Bobby2Tracker:
         self._frame = 0  # frames since init; reset per sequence
         self._last_tracked_frame = 0
         self._last_tracked_center = center
-        self._good = (center, size)  # the belief when the patch model last called its box the target
         self._drift = 0  # tracked frames in a row the patch model called the box the surround
+        self._drift_patches: list[np.ndarray | None] = []  # their patches, negatives if the track ends
         self._lost = 0
         self._scan = 0
         self._look_side = 0.0  # side of the next close look at a candidate (0: the normal window)
@@ -718,7 +718,8 @@ class Bobby2Tracker:
                 coarse=widened or side > _COARSE * normal_side,
                 dip=self._lost <= p.redetect_patience and not confirming,
                 colours=(lambda: self.colour.check(frame, cand).passed) if p.colour_gate else None,
-                patches=self._patch_passes(frame, cand),
+                # Past the patience the box let go of is far behind; the target may have changed.
+                patches=self._patch_passes(frame, cand) if self._lost <= p.redetect_patience else None,
             )
             present, reason = verdict.accept, verdict.reason
             self.last_refusal = reason
@@ -758,7 +759,7 @@ class Bobby2Tracker:
             self.gate.calibrate(_cosine(zf, self.buffer.zbuf[0, 0]))
             self._refreshed = True
         if present and self.patches is not None and obj >= p.refresh_obj_threshold and self._drift == 0:
-            self.patches.learn(frame, self._reported_box(W, H))
+            self.patches.learn(frame, self._reported_box(W, H), p.patch_bar)
         t5 = self._timer()
         self._last_track_seconds = t5 - t0
         self.last_timings = {
@@ -786,24 +787,25 @@ class Bobby2Tracker:
 
     def _drifted(self, frame: np.ndarray, W: int, H: int, relocking: bool) -> bool:
         """True when the patch model has called the tracked box the surround for `patch_drift_frames`
-        frames in a row: the belief goes back to where it last called it the target, and the track
-        ends there (the box slid off a target that left; the re-lock gate takes over)."""
+        frames in a row: the track ends there (the box slid off a target that left the view; the
+        re-lock gate takes over) and those boxes become negatives, so the gate refuses them too."""
         model, p = self.patches, self.params
         if model is None:
             return False
-        sr = None if relocking else model.similarity(frame, self._reported_box(W, H))
-        if sr is None or sr >= p.patch_bar:  # a re-lock passed the gate's own patch check
-            self._drift, self._good = 0, (self._center, self._size)
+        box = self._reported_box(W, H)
+        sr = None if relocking else model.similarity(frame, box)  # a re-lock passed the gate's check
+        if sr is None or sr >= p.patch_bar:
+            self._drift, self._drift_patches = 0, []
             return False
         self._drift += 1
+        self._drift_patches.append(patch_of(frame, box))
         if self._drift < p.patch_drift_frames:
             return False
         log.debug("%s: frame %d box nearer the surround than the target for %d frames (Sr %.3f): lost",
                   self.name, self._frame, self._drift, sr)
         self.last_refusal = f"patches: box nearer the surround for {self._drift} frames"
-        self._center, self._size = self._good
-        self._last_tracked_center = self._center
-        self._drift = 0
+        model.add_negatives(self._drift_patches)
+        self._drift, self._drift_patches = 0, []
         return True
 
     def _similarity_of(self, frame: np.ndarray, cand: Box, home: HomeLook | None) -> Callable[[], float]:
