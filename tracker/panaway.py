@@ -20,7 +20,7 @@ makes one from every clip:
 - a frame is absent when less than `visible_fraction` of the box is inside the view (the box is
   clipped to the view otherwise); the source's own absent frames stay absent. 0.15 follows GOT-10k,
   whose absent frames are cover level 0 and whose level 1 is a sliver of up to 15 %: at 0.5 (until
-  26 Dec 2026) four dev clips without room to turn the target fully out (boat1, car16_1,
+  25 Dec 2026) four dev clips without room to turn the target fully out (boat1, car16_1,
   uav123_boat5, vot_bag) had up to 24-30 frames labelled absent with a third to a half of the target
   in plain view, and a tracker that kept its box on it was counted as following the scene.
 

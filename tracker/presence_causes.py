@@ -12,11 +12,13 @@ The two need different cures: ``held`` frames are objectness's (or the map's) fa
 ``relocked`` ones the gate's. Measured 25 Dec 2026 on the 98 dev videos with the pan-away copies
 (tracker/panaway.py: the target leaves across the edge of the view for 14-34 frames), as-is starts,
 shipped runtime (AMD EPYC with VNNI): 1,851 absent frames, 400 called present (TNR 0.784), **340
-``held``** and 60 ``relocked``. The pan copies hold 233 of the held frames (building4_pan 34 of 34,
-otb_Bolt_pan 32 of 32, boat1_pan, group1_1_pan, otb_CarScale_pan and otb_Ironman_pan every absent
-frame), the cut copies most of the rest (building4_cut and car16_1_cut: the donor block's scene,
-all 30 frames); the re-locks are truck4_2_cut (26) and truck4_1_pan (25), small trucks among
-look-alikes.
+``held``** and 60 ``relocked``; the re-locks were truck4_2_cut (26) and truck4_1_pan (25), small
+trucks among look-alikes. With the pan labels at 15 % (97 videos, 1,721 absent frames): 336 called
+present, 278 held (building4_pan, group1_1_pan, otb_Bolt_pan, otb_CarScale_pan, otb_Ironman_pan,
+otb_Surfer_pan; building4_cut, car16_1_cut, Crossing_cut: the donor block's scene). With the patch
+check (`Bobby2Params.patch_check`): 238 called present (TNR 0.862), 200 held: car16_1_cut,
+group1_1_pan and otb_Bolt_pan (another car, walker, runner), otb_Ironman_pan, otb_Surfer_pan (the
+surfer's body under the face that left), truck4_2_cut.
 
     tu3-follow testset --split dev --pan-away --out runs/devpan
     python -m tracker.presence_causes --dataset runs/devpan --split dev --variants as-is

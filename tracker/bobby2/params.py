@@ -156,7 +156,7 @@ class Bobby2Params:
     row whose relative similarity is below `patch_bar` end the track (the box slid onto the scene
     or a look-alike as the target left the view, objectness still 0.9-1.0), and those boxes become
     negatives; a re-lock candidate while lost no longer than `redetect_patience` must reach the bar
-    (else the box just let go is re-locked as a dip). Measured 26 Dec on the 97 dev videos with
+    (else the box just let go is re-locked as a dip). Measured 25 Dec on the 97 dev videos with
     their cut and pan-away copies, 7 quick starts (AMD EPYC with VNNI), minus off: AO +0.004
     [-0.001, +0.009], TPR -0.001 [-0.007, +0.006], **TNR +0.048 [+0.011, +0.098]**, wrong -0.004
     [-0.012, +0.000]; clips as they are AO +0.000, cut copies +0.005, pan copies +0.006

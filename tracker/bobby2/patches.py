@@ -12,7 +12,7 @@ sixteen surround samples), then learned from every `LEARN_EVERY`-th confidently 
 box passes the tracker's bar, so it follows a target that turns or grows; the boxes of a track that
 drifted are added as negatives (TLD's N-expert). numpy + OpenCV, about 30 us a question here.
 
-Measured 26 Dec 2026 on the 97 dev videos with their cut and pan copies, one as-is start each
+Measured 25 Dec 2026 on the 97 dev videos with their cut and pan copies, one as-is start each
 (shipped runtime, the model only watching): Sr of the reported box on the target (IoU >= 0.3, 16,134
 frames) q05 0.487, median 0.549; on a box held on something else while the target was out of view
 (278 frames) median 0.456; below 0.45: 1.0 % of on-target frames, 49 % of held ones. How the tracker
