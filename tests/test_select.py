@@ -48,7 +48,9 @@ def test_the_snapshot_that_says_absent_when_the_target_is_gone_is_chosen(tmp_pat
     by_step = {s["step"]: s for s in report["scores"]}
     assert set(by_step) == {10, 20}
     assert by_step[10]["F"] == 0.0 and by_step[10]["TPR"] == 0.0
-    assert by_step[20]["F"] > 0.3 and by_step[20]["TNR"] == 0.0  # it tracks, but never says gone
+    # It tracks; its objectness never says gone, yet the runtime's patch check (tracker/bobby2/patches.py),
+    # which does not ask the network, lets go of most of the spliced-in scene (0.81 here, 25 Dec).
+    assert by_step[20]["F"] > 0.3 and by_step[20]["TNR"] > 0.5
     # and through the CLI: select, then export the chosen one
     out = tmp_path / "models" / "bobby2_pi"
     argv = ["export", "--select-from", str(run), "--valset", str(valset), "--out", str(out)]
