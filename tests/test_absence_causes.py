@@ -19,6 +19,8 @@ def test_each_gate_reason_has_its_cause() -> None:
     assert cause_of("colours of the surround, not the target", True) == "refused_colour"
     assert cause_of("wide look: colours of the surround, not the target", False) == "refused_colour"
     assert cause_of("appearance: similarity 0.400 to the target's views < bar 0.600 (12 samples)", True) == "refused_appearance"
+    assert cause_of("patches: nearer the surround seen while tracking than the target", True) == "refused_patches"
+    assert cause_of("patches: box nearer the surround for 5 frames", True) == "refused_patches"
     assert cause_of("confirming 1/3", True) == "confirming"
     assert cause_of("seen in a wide window: looking closer", False) == "confirming"
     assert cause_of("", True) == "unseen"
@@ -37,7 +39,7 @@ def test_counts_add_and_print() -> None:
     assert a + AbsenceCauses("a") == a  # summing a video's runs keeps its name
     last = format_table([a, b, AbsenceCauses("c", runs=1, present=9)]).splitlines()
     assert not any(line.startswith("c ") for line in last)  # a video with nothing called absent is left out
-    assert last[-2].split() == ["all", "4", "159", "15", "2", "0", "0", "5", "3", "5", "7", "0.906"]
+    assert last[-2].split() == ["all", "4", "159", "15", "2", "0", "0", "0", "5", "3", "5", "7", "0.906"]
 
 
 def test_a_fast_small_target_lost_on_real_footage() -> None:
@@ -52,8 +54,8 @@ def test_a_fast_small_target_lost_on_real_footage() -> None:
     assert 30 <= counts.absent_called <= 60  # locked for about 50 frames, then lost
     assert counts.refused_colour >= 1 and counts.refused_motion >= 1
     assert counts.elsewhere > counts.absent_called / 2  # mostly the window was not on the rider
-    causes = (counts.refused_motion + counts.refused_colour + counts.refused_appearance + counts.confirming
-              + counts.unseen + counts.elsewhere)
+    causes = (counts.refused_motion + counts.refused_colour + counts.refused_appearance + counts.refused_patches
+              + counts.confirming + counts.unseen + counts.elsewhere)
     assert causes == counts.absent_called  # every absent frame has exactly one cause
     assert 0 < counts.findable <= counts.absent_called
 

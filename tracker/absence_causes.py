@@ -5,7 +5,8 @@ absent has one of these causes, counted per video over the robust protocol's sta
 
 - ``refused``: a detection was there and the re-lock gate refused it, split by the gate's reason
   (``motion``: beyond the plausible disc; ``colour``: the surround's colours, also the wide look's
-  check; ``appearance``: unlike the buffered views);
+  check; ``appearance``: unlike the buffered views; ``patches``: the patch check, tracker/bobby2/patches.py,
+  also on the frame it ended a track as drifted);
 - ``confirming``: a candidate is being confirmed (close looks, a wide window's sighting);
 - ``unseen``: no detection although the target's centre was inside the search window;
 - ``elsewhere``: no detection and the window was somewhere else (the target moved on, the scan
@@ -40,7 +41,13 @@ from tracker import dev_measure
 from tracker.datasets import Sequence as Clip
 
 #: The gate's reasons (RelockGate.check, the wide look) by the words they start with.
-_REFUSALS = (("implausible", "motion"), ("colours", "colour"), ("wide look", "colour"), ("appearance", "appearance"))
+_REFUSALS = (
+    ("implausible", "motion"),
+    ("colours", "colour"),
+    ("wide look", "colour"),
+    ("appearance", "appearance"),
+    ("patches", "patches"),  # the patch check's: a re-lock candidate, or the track ended as drifted
+)
 _PENDING = ("confirming", "seen in a wide window")
 
 
@@ -55,6 +62,7 @@ class AbsenceCauses:
     refused_motion: int = 0
     refused_colour: int = 0
     refused_appearance: int = 0
+    refused_patches: int = 0
     confirming: int = 0
     unseen: int = 0
     elsewhere: int = 0
@@ -126,16 +134,16 @@ def measure(
     return dev_measure.measure(build, clips, variants, AbsenceCauses, count_run, said)
 
 
-_COLUMNS = ("present", "absent_called", "refused_motion", "refused_colour", "refused_appearance", "confirming",
-            "unseen", "elsewhere", "findable")
-_HEADS = ("present", "absent", "motion", "colour", "appear", "confirm", "unseen", "elsewhere", "findable")
+_COLUMNS = ("present", "absent_called", "refused_motion", "refused_colour", "refused_appearance", "refused_patches",
+            "confirming", "unseen", "elsewhere", "findable")
+_HEADS = ("present", "absent", "motion", "colour", "appear", "patches", "confirm", "unseen", "elsewhere", "findable")
 
 
 def format_table(rows: Sequence[AbsenceCauses]) -> str:
     """Per video with any absent-called frame, then all: the counts, and TPR."""
     return dev_measure.format_counts(
         rows, AbsenceCauses("all"), _COLUMNS, _HEADS, "TPR", lambda r: r.tpr, lambda r: r.absent_called > 0,
-        "refused = the re-lock gate said no (motion, colour, appearance); unseen = no detection with the target "
+        "refused = the re-lock gate said no (motion, colour, appearance, patches: also a track the patch check ended); unseen = no detection with the target "
         "in the window; elsewhere = the window was not on it; findable = a normal window centred on the target "
         "would have detected it",
     )

@@ -10,6 +10,9 @@ When objectness falls below the presence threshold while the target is tracked, 
 looked at once more through the wide graph (`WideLook`: the track graph at a larger crop, same weights),
 and only if that finds nothing with the target's colours is the target reported absent (box = last
 belief).
+While tracked, a patch model independent of the network (`PatchModel`, TLD's nearest-neighbour
+object model) judges every reported box; five frames in a row nearer the surround than the target end
+the track there (the box slid onto the scene or a look-alike as the target left the view).
 After `redetect_patience` lost frames the search crop widens by `redetect_growth` per lost frame, up
 to the square that covers the whole frame, or, when the target would shrink below
 `redetect_min_target_px` in such a crop, up to that size and then scanning the frame one window
@@ -175,6 +178,8 @@ class RelockGate:
        tracked centre (the target cannot have got further yet);
     colours (when the tracker passes a colour check, `colour_gate`): the candidate must hold the
        operator's target's colours rather than its surround's (tracker/bobby2/colour.py);
+    patches (when the tracker passes a patch check, `patch_check`, up to the patience): the candidate
+       must be nearer the tracked target's patches than its surround's (tracker/bobby2/patches.py);
     2. appearance: the cosine similarity of its exemplar features with the buffered views of the
        target (slot 0, the operator's, and the refreshed ones; the best counts) must reach
        `relock_appearance` x the `relock_quantile` of the similarities seen between slot 0 and the
@@ -267,9 +272,10 @@ class RelockGate:
         colours: Callable[[], bool] | None = None,
         patches: Callable[[], bool] | None = None,
     ) -> GateVerdict:
-        """Judge one detection above the objectness bar; `similarity()` and `colours()` run only when
-        they are needed. `colours()` says whether the candidate holds the target's colours (the colour
-        gate, tracker/bobby2/colour.py); a close look (not a coarse sighting) must pass it, dips too.
+        """Judge one detection above the objectness bar; `similarity()`, `colours()` and `patches()` run
+        only when they are needed. `colours()` says whether the candidate holds the target's colours (the
+        colour gate, tracker/bobby2/colour.py), `patches()` whether the patch model calls it the target
+        (tracker/bobby2/patches.py); a close look (not a coarse sighting) must pass both, dips too.
 
         A `coarse` detection (from a widened or scanning window, where the target is a few pixels
         and its position rough) is only checked for motion and becomes the place to look at closely
