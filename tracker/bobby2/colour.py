@@ -40,7 +40,7 @@ class ColourVerdict:
     passed: bool  # score >= the bar, or the model is not informative
 
 
-def _region(frame: np.ndarray, box: Box, shrink: float) -> np.ndarray | None:
+def box_pixels(frame: np.ndarray, box: Box, shrink: float) -> np.ndarray | None:
     """Pixels of the central (1 - shrink) part of `box`, clipped to the frame; None if empty."""
     H, W = frame.shape[:2]
     x, y, w, h = box
@@ -95,7 +95,7 @@ class ColourModel:
         ox2, oy2 = min(int(round(x + w + ring)), W), min(int(round(y + h + ring)), H)
         bx1, by1 = max(int(round(x)), 0), max(int(round(y)), 0)
         bx2, by2 = min(int(round(x + w)), W), min(int(round(y + h)), H)
-        inner = _region(frame, box, self.shrink)
+        inner = box_pixels(frame, box, self.shrink)
         self.informative = False
         self.likelihood = np.full(LEVELS**3, 0.5)
         if frame.ndim != 3 or inner is None or inner.shape[0] * inner.shape[1] < self.min_pixels:
@@ -120,7 +120,7 @@ class ColourModel:
 
     def score(self, frame: np.ndarray, box: Box) -> float:
         """Mean object likelihood over the centre of `box` (0.5 when the box is off the frame)."""
-        region = _region(frame, box, self.shrink)
+        region = box_pixels(frame, box, self.shrink)
         if region is None or frame.ndim != 3:
             return 0.5
         return float(self.likelihood[_bins(region)].mean())

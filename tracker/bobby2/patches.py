@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from tracker.base import Box
+from tracker.bobby2.colour import box_pixels
 
 #: Patch side (pixels): TLD's 15x15, small enough that a 10-px target fills it, cheap to compare.
 PATCH = 15
@@ -50,13 +51,9 @@ def _rows(patches: Sequence[np.ndarray | None]) -> np.ndarray:
 def patch_of(frame: np.ndarray, box: Box) -> np.ndarray | None:
     """`box`'s pixels (clipped to the frame) as a zero-mean unit-norm PATCH x PATCH grey vector;
     None when too little of it is in the frame or it is flat (no texture to correlate)."""
-    H, W = frame.shape[:2]
-    x, y, w, h = box
-    x1, y1 = max(int(round(x)), 0), max(int(round(y)), 0)
-    x2, y2 = min(int(round(x + w)), W), min(int(round(y + h)), H)
-    if x2 - x1 < 2 or y2 - y1 < 2:
+    region = box_pixels(frame, box, 0.0)
+    if region is None or min(region.shape[:2]) < 2:
         return None
-    region = frame[y1:y2, x1:x2]
     grey = cv2.cvtColor(region, cv2.COLOR_BGR2GRAY) if region.ndim == 3 else region
     p = cv2.resize(grey, (PATCH, PATCH), interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
     p -= p.mean()
@@ -91,10 +88,11 @@ class PatchModel:
 
     def similarity(self, frame: np.ndarray, box: Box) -> float | None:
         """Sr of `box` in 0..1 (0.5: as near the surround as the target); None when it cannot say."""
-        if not self.ready:
-            return None
-        p = patch_of(frame, box)
-        if p is None:
+        return self.relative(patch_of(frame, box))
+
+    def relative(self, p: np.ndarray | None) -> float | None:
+        """Sr of a patch already cut (`patch_of`); None for no patch or an unfitted model."""
+        if p is None or not self.ready:
             return None
         s_pos = (float(np.max(self._pos @ p)) + 1.0) / 2.0
         s_neg = (float(np.max(self._neg @ p)) + 1.0) / 2.0
@@ -106,8 +104,8 @@ class PatchModel:
         self._offered += 1
         if self._offered % LEARN_EVERY:
             return False
-        sr = self.similarity(frame, box)
         p = patch_of(frame, box)
+        sr = self.relative(p)
         if sr is None or p is None or sr < bar:
             return False
         self._pos = np.vstack([self._pos, p[None]])

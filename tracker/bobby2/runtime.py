@@ -798,13 +798,13 @@ class Bobby2Tracker:
         model, p = self.patches, self.params
         if model is None:
             return False
-        box = self._reported_box(W, H)
-        sr = None if relocking else model.similarity(frame, box)  # a re-lock passed the gate's check
+        patch = None if relocking else patch_of(frame, self._reported_box(W, H))  # a re-lock passed the gate
+        sr = model.relative(patch)
         if sr is None or sr >= p.patch_bar:
             self._drift, self._drift_patches = 0, []
             return False
         self._drift += 1
-        self._drift_patches.append(patch_of(frame, box))
+        self._drift_patches.append(patch)
         if self._drift < p.patch_drift_frames:
             return False
         log.debug("%s: frame %d box nearer the surround than the target for %d frames (Sr %.3f): lost",
