@@ -15,8 +15,10 @@ makes one from every clip:
 - it follows the target lazily (each frame it closes `follow_gain` of the gap to the target's
   centre), so the target moves in the view as it does under a real gimbal;
 - after `turn_fraction` of the clip it turns away, over `ramp_frames`, to the side with the most
-  room, far enough that the whole box is out of view; it stays away for `away_frames` (at most
-  `away_fraction` of the clip) and turns back over `ramp_frames`;
+  room, far enough that the whole box is out of view where the frame allows (where it does not,
+  the frames with enough of the target in view stay present, and a clip left with no absent frame
+  is refused); it stays away for `away_frames` (at most `away_fraction` of the clip) and turns back
+  over `ramp_frames`;
 - a frame is absent when less than `visible_fraction` of the box is inside the view (the box is
   clipped to the view otherwise); the source's own absent frames stay absent. 0.15 follows GOT-10k,
   whose absent frames are cover level 0 and whose level 1 is a sliver of up to 15 %: at 0.5 (until
