@@ -1,5 +1,6 @@
 """The success plot (share of frames above each IoU threshold), one line per tracker; the robust
-protocol's runs plot (AO of every run per video, success curves with bands).
+protocol's runs plot (AO of every run per video, success curves with bands); a run's timeline
+(tracker/trace.py: IoU, objectness and the patch similarity per frame, absences shaded).
 
 matplotlib is imported inside the function with the Agg backend, so importing this module (and the CLI)
 stays cheap and works on a headless Pi.
@@ -9,15 +10,46 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from tracker.metrics import THRESHOLDS
 
 
+class TracedFrame(Protocol):
+    """What the timeline reads of one frame of a trace (tracker/trace.py's FrameTrace has it)."""
+
+    @property
+    def frame(self) -> int: ...
+    @property
+    def absent(self) -> bool: ...
+    @property
+    def present(self) -> bool: ...
+    @property
+    def iou(self) -> float: ...
+    @property
+    def objectness(self) -> float: ...
+    @property
+    def patch_similarity(self) -> float | None: ...
+    @property
+    def refusal(self) -> str: ...
+
+
 class PlotError(RuntimeError):
     """The plot could not be drawn or written (matplotlib missing, unwritable path)."""
+
+
+def _pyplot(what: str) -> Any:
+    """matplotlib.pyplot on the Agg backend; PlotError says which extra to install when it is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:  # matplotlib is in the 'plots'/'dev' extras
+        raise PlotError(f"{what} needs matplotlib (pip install 'tu3-follow[plots]')") from exc
+    return plt
 
 
 def _save(fig: Any, out_path: Path | str) -> Path:
@@ -38,13 +70,7 @@ def success_plot(
     title: str = "Success plot",
 ) -> Path:
     """Write a PNG with one success curve per tracker, labelled with its AUC, best first."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:  # matplotlib is in the 'plots'/'dev' extras
-        raise PlotError("the success plot needs matplotlib (pip install 'tu3-follow[plots]')") from exc
+    plt = _pyplot("the success plot")
     ranked = sorted(
         ((name, np.asarray(curve, dtype=np.float64)) for name, curve in curves.items()),
         key=lambda item: -float(np.nanmean(item[1])) if np.isfinite(item[1]).any() else 0.0,
@@ -80,13 +106,7 @@ def runs_plot(
     """Write the robust protocol's PNG: left, per video, every run's AO as a dot per tracker (jittered
     sideways per tracker, the mean as a bar), so spread and outliers show at a glance; right, each
     tracker's pooled success curve with a band (`bands[label]` = (curve, low, high))."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:
-        raise PlotError("the runs plot needs matplotlib (pip install 'tu3-follow[plots]')") from exc
+    plt = _pyplot("the runs plot")
     labels = list(dots)
     colours = [plt.get_cmap("tab10")(i) for i in range(10)]
     width = max(7.0, 0.5 * len(videos) * max(1, len(labels)) ** 0.5 + 2.0)
@@ -135,6 +155,48 @@ def runs_plot(
         ax2.grid(True, alpha=0.3)
         if bands:
             ax2.legend(loc="lower left", fontsize=8)
+        fig.tight_layout()
+        return _save(fig, out_path)
+    finally:
+        plt.close(fig)
+
+
+def trace_plot(rows: Sequence[TracedFrame], out_path: Path, *, title: str = "One run, frame by frame") -> Path:
+    """Write a run's timeline (tracker/trace.py): on top, per frame, the IoU of the reported box
+    (0 when the target was called absent), objectness, and the patch similarity of the box, with the
+    annotated absences shaded; below, the verdict as a strip (present green, absent grey, present
+    while annotated absent or on nothing of the target red) and the re-lock gate's refusals as ticks."""
+    plt = _pyplot("the trace plot")
+    if not rows:
+        raise PlotError("nothing to plot: the trace has no frame after the start")
+    frames = np.array([r.frame for r in rows])
+    fig, (ax, strip) = plt.subplots(2, 1, figsize=(max(8.0, len(rows) / 25.0), 4.8), dpi=100, sharex=True,
+                                    gridspec_kw={"height_ratios": [4, 1]})
+    try:
+        for r in rows:
+            if r.absent:
+                ax.axvspan(r.frame - 0.5, r.frame + 0.5, color="0.88", linewidth=0)
+        shown = np.array([r.iou if r.present and not r.absent else (0.0 if not r.absent else np.nan) for r in rows])
+        ax.plot(frames, shown, color="tab:blue", linewidth=1.6, label="IoU of the reported box (0: called absent)")
+        ax.plot(frames, [r.objectness for r in rows], color="tab:orange", linewidth=1.0, label="objectness")
+        sr = np.array([np.nan if r.patch_similarity is None else r.patch_similarity for r in rows])
+        if np.isfinite(sr).any():
+            ax.plot(frames, sr, color="tab:purple", linewidth=1.0, label="patch similarity Sr (0.5: as near the surround)")
+        ax.set_ylim(-0.02, 1.12)
+        ax.set_ylabel("0..1")
+        ax.set_title(f"{title} (grey: annotated absent)", fontsize=10)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7, ncol=3)
+        colours = ["tab:red" if r.present and (r.absent or r.iou <= 0.0) else ("tab:green" if r.present else "0.7")
+                   for r in rows]
+        strip.bar(frames, np.ones(len(rows)), width=1.0, color=colours, linewidth=0)
+        refused = [r.frame for r in rows if r.refusal and not r.present]
+        if refused:
+            strip.plot(refused, np.full(len(refused), 1.15), "|", color="k", markersize=6)
+        strip.set_ylim(0, 1.3)
+        strip.set_yticks([])
+        strip.set_xlabel("frame; verdict: green present, grey absent, red present off the target; tick: a detection refused",
+                         fontsize=8)
         fig.tight_layout()
         return _save(fig, out_path)
     finally:
