@@ -170,7 +170,7 @@ def trace_plot(rows: Sequence[TracedFrame], out_path: Path, *, title: str = "One
     if not rows:
         raise PlotError("nothing to plot: the trace has no frame after the start")
     frames = np.array([r.frame for r in rows])
-    fig, (ax, strip) = plt.subplots(2, 1, figsize=(max(8.0, len(rows) / 25.0), 4.8), dpi=100, sharex=True,
+    fig, (ax, strip) = plt.subplots(2, 1, figsize=(min(max(8.0, len(rows) / 25.0), 24.0), 4.8), dpi=100, sharex=True,
                                     gridspec_kw={"height_ratios": [4, 1]})
     try:
         for r in rows:
