@@ -73,12 +73,13 @@ def trace_run(tracker: object, clip: Clip, index: int, box: Box) -> list[FrameTr
         colour = tracker.colour
         sr = tracker.patches.similarity(frame, result.box) if tracker.patches is not None else None
         (cx, cy), side = tracker.search_center, tracker.search_side
+        bx, by, bw, bh = (float(v) for v in result.box)
         rows.append(FrameTrace(
             frame=f, absent=absent, present=bool(result.present), iou=overlap, objectness=float(result.score),
             patch_similarity=sr,
             colour_score=colour.check(frame, result.box).score if colour.informative else None,
             colour_bar=colour.bar if colour.informative else None,
-            lost_frames=tracker.lost_frames, box=tuple(float(v) for v in result.box),  # type: ignore[arg-type]
+            lost_frames=tracker.lost_frames, box=(bx, by, bw, bh),
             truth=truth, window=(float(cx), float(cy), float(side)), refusal=tracker.last_refusal,
         ))
     return rows
