@@ -103,16 +103,21 @@ def format_trace(rows: Sequence[FrameTrace]) -> str:
 
 
 def summary(rows: Sequence[FrameTrace]) -> str:
-    """One line: frames, TPR, TNR, wrong (present with IoU 0) and the mean IoU of present frames."""
-    here = [r for r in rows if not r.absent]
-    gone = [r for r in rows if r.absent]
-    said = [r for r in here if r.present]
-    tpr = len(said) / len(here) if here else math.nan
-    tnr = sum(not r.present for r in gone) / len(gone) if gone else math.nan
-    wrong = sum(r.present and (r.absent or r.iou <= 0.0) for r in rows) / len(rows) if rows else math.nan
-    mean_iou = float(np.mean([r.iou if r.present else 0.0 for r in here])) if here else math.nan
-    return (f"{len(rows)} frames ({len(gone)} annotated absent): TPR {_num(tpr, 3)}, TNR {_num(tnr, 3)}, "
-            f"wrong {_num(wrong, 3)}, IoU of present frames (0 when called absent) {_num(mean_iou, 3)}")
+    """One line: frames, then TPR, TNR, wrong (present frames called present with IoU 0) and AO of this
+    run, by the eval's own definitions (tracker/metrics.py's `score_frames` and `summarize`)."""
+    from tracker.metrics import score_frames, summarize
+
+    if not rows:
+        return "0 frames after the start"
+    gone = (math.nan,) * 4
+    first = rows[0].box  # stands in for the init frame, which the scores leave out
+    s = summarize(score_frames(
+        np.array([first, *(r.box for r in rows)]), np.array([True, *(r.present for r in rows)]),
+        np.array([first, *(r.truth or gone for r in rows)]), np.array([False, *(r.absent for r in rows)]),
+        init_index=0,
+    ))
+    return (f"{len(rows)} frames ({s.absent_frames} annotated absent): TPR {_num(s.TPR, 3)}, TNR {_num(s.TNR, 3)}, "
+            f"wrong {_num(s.wrong_lock, 3)}, AO {_num(s.AO, 3)} (the eval's figures, this one run)")
 
 
 def write_csv(rows: Sequence[FrameTrace], path: Path) -> Path:
