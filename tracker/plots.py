@@ -176,7 +176,7 @@ def trace_plot(rows: Sequence[TracedFrame], out_path: Path, *, title: str = "One
         for r in rows:
             if r.absent:
                 ax.axvspan(r.frame - 0.5, r.frame + 0.5, color="0.88", linewidth=0)
-        shown = np.array([r.iou if r.present and not r.absent else (0.0 if not r.absent else np.nan) for r in rows])
+        shown = np.array([np.nan if r.absent else (r.iou if r.present else 0.0) for r in rows])
         ax.plot(frames, shown, color="tab:blue", linewidth=1.6, label="IoU of the reported box (0: called absent)")
         ax.plot(frames, [r.objectness for r in rows], color="tab:orange", linewidth=1.0, label="objectness")
         sr = np.array([np.nan if r.patch_similarity is None else r.patch_similarity for r in rows])
