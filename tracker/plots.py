@@ -33,6 +33,10 @@ class TracedFrame(Protocol):
     @property
     def patch_similarity(self) -> float | None: ...
     @property
+    def identity(self) -> float | None: ...
+    @property
+    def identity_bar(self) -> float | None: ...
+    @property
     def refusal(self) -> str: ...
 
 
@@ -163,7 +167,8 @@ def runs_plot(
 
 def trace_plot(rows: Sequence[TracedFrame], out_path: Path, *, title: str = "One run, frame by frame") -> Path:
     """Write a run's timeline (tracker/trace.py): on top, per frame, the IoU of the reported box
-    (0 when the target was called absent), objectness, and the patch similarity of the box, with the
+    (0 when the target was called absent), objectness, the patch similarity of the box and (when the
+    identity check is on) its cosine with the operator's view against the check's bar, with the
     annotated absences shaded; below, the verdict as a strip (present green, absent grey, present
     while annotated absent or on nothing of the target red) and the re-lock gate's refusals as ticks."""
     plt = _pyplot("the trace plot")
@@ -182,6 +187,11 @@ def trace_plot(rows: Sequence[TracedFrame], out_path: Path, *, title: str = "One
         sr = np.array([np.nan if r.patch_similarity is None else r.patch_similarity for r in rows])
         if np.isfinite(sr).any():
             ax.plot(frames, sr, color="tab:purple", linewidth=1.0, label="patch similarity Sr (0.5: as near the surround)")
+        ident = np.array([np.nan if r.identity is None else r.identity for r in rows])
+        if np.isfinite(ident).any():
+            bar = np.array([np.nan if r.identity_bar is None else r.identity_bar for r in rows])
+            ax.plot(frames, ident, color="tab:brown", linewidth=1.0, label="cosine with the operator's view")
+            ax.plot(frames, bar, color="tab:brown", linewidth=0.8, linestyle="--", label="identity bar")
         ax.set_ylim(-0.02, 1.12)
         ax.set_ylabel("0..1")
         ax.set_title(f"{title} (grey: annotated absent)", fontsize=10)

@@ -3,7 +3,8 @@
 Every "seen frame by frame" in tracker/models/EXPERIMENTS.md comes from a record like this one: per
 frame after the start, the annotation (absent or the box), the verdict and the reported box with its
 IoU, objectness, the patch model's relative similarity of the box (tracker/bobby2/patches.py), the
-colour model's score of it (tracker/bobby2/colour.py), how long the target has been lost, the search
+colour model's score of it (tracker/bobby2/colour.py), its cosine with the operator's view and the
+identity check's bar (tracker/bobby2/identity.py), how long the target has been lost, the search
 window, and the re-lock gate's or the patch check's reason when a detection did not make the target
 present. `--plot` draws it as a timeline (annotated absences shaded, the verdict as a strip).
 
@@ -47,6 +48,8 @@ class FrameTrace:
     patch_similarity: float | None  # Sr of the reported box, 0..1 (0.5: as near the surround); None: cannot say
     colour_score: float | None  # mean object likelihood of the box, 0..1; None: the colour model is not informative
     colour_bar: float | None
+    identity: float | None  # cosine of the box's pooled core with the operator's view; None: the check is off
+    identity_bar: float | None  # the cosine the identity check asks of a tracked box
     lost_frames: int
     box: Box
     truth: Box | None
@@ -72,6 +75,8 @@ def trace_run(tracker: object, clip: Clip, index: int, box: Box) -> list[FrameTr
         overlap = math.nan if truth is None else float(iou(np.asarray(result.box), np.asarray(truth))[0])
         colour = tracker.colour
         sr = tracker.patches.similarity(frame, result.box) if tracker.patches is not None else None
+        check = tracker.identity
+        ident = check.similarity(tracker.exemplar_features(frame, result.box)) if check is not None else None
         (cx, cy), side = tracker.search_center, tracker.search_side
         bx, by, bw, bh = (float(v) for v in result.box)
         rows.append(FrameTrace(
@@ -79,6 +84,7 @@ def trace_run(tracker: object, clip: Clip, index: int, box: Box) -> list[FrameTr
             patch_similarity=sr,
             colour_score=colour.check(frame, result.box).score if colour.informative else None,
             colour_bar=colour.bar if colour.informative else None,
+            identity=ident, identity_bar=check.bar() if check is not None else None,
             lost_frames=tracker.lost_frames, box=(bx, by, bw, bh),
             truth=truth, window=(float(cx), float(cy), float(side)), refusal=tracker.last_refusal,
         ))
@@ -91,13 +97,14 @@ def _num(v: float | None, digits: int = 2) -> str:
 
 def format_trace(rows: Sequence[FrameTrace]) -> str:
     """A table, one line a frame: A = annotated absent, P = called present."""
-    head = f"{'frame':>5} {'gt':>2} {'said':>4} {'IoU':>5} {'obj':>5} {'Sr':>5} {'colour':>6} {'lost':>4} {'box (x,y,w,h)':>22} {'window (cx,cy/side)':>20}  refusal"
+    head = f"{'frame':>5} {'gt':>2} {'said':>4} {'IoU':>5} {'obj':>5} {'Sr':>5} {'colour':>6} {'ident':>5} {'bar':>5} {'lost':>4} {'box (x,y,w,h)':>22} {'window (cx,cy/side)':>20}  refusal"
     lines = [head, "-" * len(head)]
     for r in rows:
         b = ",".join(f"{v:.0f}" for v in r.box)
         w = f"{r.window[0]:.0f},{r.window[1]:.0f}/{r.window[2]:.0f}"
         lines.append(f"{r.frame:>5} {'A' if r.absent else '':>2} {'P' if r.present else '-':>4} {_num(r.iou):>5} "
-                     f"{_num(r.objectness):>5} {_num(r.patch_similarity):>5} {_num(r.colour_score):>6} {r.lost_frames:>4} "
+                     f"{_num(r.objectness):>5} {_num(r.patch_similarity):>5} {_num(r.colour_score):>6} "
+                     f"{_num(r.identity):>5} {_num(r.identity_bar):>5} {r.lost_frames:>4} "
                      f"{b:>22} {w:>20}  {r.refusal}")
     return "\n".join(lines)
 

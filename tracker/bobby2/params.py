@@ -166,6 +166,26 @@ class Bobby2Params:
     every re-lock candidate (the target refused for good after a false drift: TPR -0.010), learning
     only from boxes at Sr >= 0.5 (the model went stale as wakeboard7's rider grew from 4 to 18 px:
     TPR -0.008), 8 drift frames or a bar of 0.43 (TNR +0.042 / +0.039, TPR no better)."""
+    id_check: float = 0.9
+    """The identity check (tracker/bobby2/identity.py; 0 = off, needs `patch_check`): every
+    `id_every`-th tracked frame the exemplar graph runs on the reported box, and a box whose pooled
+    central features have a cosine with the operator's view below this x the 10 % quantile of its
+    history (jittered init views, refresh views, remembered boxes) is doubted like a box below
+    `patch_bar`: `patch_drift_frames` doubted frames in a row end the track. It catches a box that
+    moved onto a look-alike, which passes objectness, colours and patches (group1_1_pan as-is: 230 of
+    444 present frames on another walker without it). Measured 25 Dec on the 97 dev videos, 7 quick
+    starts (AMD EPYC with VNNI), with `id_follow = 5`, minus off: AO +0.001 [-0.004, +0.008], TPR
+    +0.000 [-0.007, +0.009], **TNR +0.021 [+0.009, +0.036]** (0.856 -> 0.878), wrong -0.001 [-0.006,
+    +0.002]. 0.8x: TNR +0.005; 0.95x: TPR -0.053. Its cost: 11.5 MMAC a tracked frame on 47.1 (+24 %)."""
+    id_every: int = 1
+    """Run the identity check every this-many-th frame; between runs its last verdict stands. Every
+    second frame halves the cost for TNR +0.018 [+0.007, +0.031], TPR -0.003 (wakeboard7_cut -0.19
+    against -0.12): the knob for a Pi 4 that cannot keep up."""
+    id_follow: int = 5
+    """Every this-many-th confidently tracked frame (the ones the patch model learns from) the box's
+    cosine joins the bar's history, so the bar follows a target that grows or turns (0 = refresh views
+    only: wakeboard7's rider, growing from 4 to 18 px, fell below the bar: AO 0.770 -> 0.693 with the
+    check, 0.762 with 5; every frame let group1_1_pan's other walker in, every 10th TPR -0.003)."""
     patch_bar: float = 0.45
     """Relative similarity (0..1, 0.5 = as near the surround as the target) a box needs; also the
     bar a tracked box must reach to be learned from. Below it: 1.0 % of on-target frames, 49 % of
@@ -299,6 +319,12 @@ class Bobby2Params:
             raise bad("relock_motion_speed", "must be a finite number >= 0 (target sizes per second)")
         if not (self.frame_rate > 0 and math.isfinite(self.frame_rate)):
             raise bad("frame_rate", "must be a finite number > 0 (frames per second)")
+        if not (0.0 <= self.id_check <= 1.0):
+            raise bad("id_check", "must be in [0, 1] (a fraction of the history's 10 % quantile; 0 = off)")
+        if self.id_every < 1:
+            raise bad("id_every", "must be >= 1 (1 = every frame)")
+        if self.id_follow < 0:
+            raise bad("id_follow", "must be >= 0 (0 = only refresh views set the bar)")
         if self.patch_drift_frames < 1:
             raise bad("patch_drift_frames", "must be >= 1")
         if self.relock_history < 1:

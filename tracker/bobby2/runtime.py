@@ -2,8 +2,9 @@
 
 Per tracked frame: one square search crop (one `cv2.warpAffine` into a reused buffer), one copy into
 a reused float32 NCHW buffer, one run of the track graph with the exemplar buffer, and numpy
-post-processing. The exemplar graph runs only at init and when the buffer is refreshed (every ξ
-tracked frames, confident frames only). Dropped frames (every η-th, or adaptively after a frame that
+post-processing. The exemplar graph runs at init, when the buffer is refreshed (every ξ tracked
+frames, confident frames only) and, for the identity check, on the reported box every `id_every`-th
+tracked frame. Dropped frames (every η-th, or adaptively after a frame that
 overran its time budget) run nothing and return the constant-velocity prediction.
 
 When objectness falls below the presence threshold while the target is tracked, the same frame is
@@ -12,7 +13,9 @@ and only if that finds nothing with the target's colours is the target reported 
 belief).
 While tracked, a patch model independent of the network (`PatchModel`, TLD's nearest-neighbour
 object model) judges every reported box; five frames in a row nearer the surround than the target end
-the track there (the box slid onto the scene or a look-alike as the target left the view).
+the track there (the box slid onto the scene or a look-alike as the target left the view). The
+identity check (`IdentityCheck`, `id_check`) doubts a box the same way when the exemplar graph, run
+on it, finds its central features unlike the operator's view (the box moved onto another walker).
 After `redetect_patience` lost frames the search crop widens by `redetect_growth` per lost frame, up
 to the square that covers the whole frame, or, when the target would shrink below
 `redetect_min_target_px` in such a crop, up to that size and then scanning the frame one window
@@ -43,6 +46,7 @@ import onnxruntime as ort
 from tracker.base import Box, TrackerError, TrackerUnavailable, TrackResult, check_box, check_frame
 from tracker.bobby2.buffer import ExemplarBuffer
 from tracker.bobby2.colour import ColourModel
+from tracker.bobby2.identity import IdentityCheck, cosine
 from tracker.bobby2.params import Bobby2Params
 from tracker.bobby2.patches import PatchModel, patch_of
 from tracker.bobby2.postprocess import MapDecoder, Proposal, decode_box
@@ -104,13 +108,6 @@ def _check_io(session: ort.InferenceSession, path: Path, inputs: dict[str, tuple
     out = {o.name for o in session.get_outputs()}
     if not outputs <= out:
         raise ModelFileError(f"{path}: missing outputs {sorted(outputs - out)} (has {sorted(out)})")
-
-
-def _cosine(a: np.ndarray, b: np.ndarray) -> float:
-    """Cosine similarity of two feature arrays, flattened (0 when either is all zeros)."""
-    fa, fb = np.ravel(a).astype(np.float64), np.ravel(b).astype(np.float64)
-    na, nb = float(np.linalg.norm(fa)), float(np.linalg.norm(fb))
-    return float(fa @ fb / (na * nb)) if na > 0 and nb > 0 else 0.0
 
 
 class CropInput:
@@ -429,6 +426,11 @@ class Bobby2Tracker:
         self.gate = RelockGate(params)
         self.colour = ColourModel(bar_fraction=params.colour_bar_fraction)
         self.patches = PatchModel() if params.patch_check else None
+        self.identity = (
+            IdentityCheck(params.id_check)
+            if params.patch_check and params.id_check > 0
+            else None
+        )
         self.last_timings: dict[str, float] = {}
         self._initialised = False
         self._reset_state((0.0, 0.0), (1.0, 1.0), (0.0, 0.0, 0.0))
@@ -444,6 +446,7 @@ class Bobby2Tracker:
         self._last_tracked_center = center
         self._drift = 0  # tracked frames in a row the patch model called the box the surround
         self._drift_patches: list[np.ndarray | None] = []  # their patches, negatives if the track ends
+        self._id_doubt = False  # the identity check's last verdict (it runs every `id_every` frames)
         self._lost = 0
         self._scan = 0
         self._look_side = 0.0  # side of the next close look at a candidate (0: the normal window)
@@ -513,7 +516,9 @@ class Bobby2Tracker:
         if self.patches is not None:
             self.patches.fit(frame, (x, y, w, h))
         for zf in jittered:
-            self.gate.calibrate(_cosine(zf, first))
+            self.gate.calibrate(cosine(zf, first))
+        if self.identity is not None:
+            self.identity.reset(first, jittered)
         self._initialised = True
         log.debug("%s: init at %s, buffer reset", self.name, (x, y, w, h))
 
@@ -762,10 +767,14 @@ class Bobby2Tracker:
         ):
             zf = self.exemplar_features(frame, self._box())
             self.buffer.push(zf)
-            self.gate.calibrate(_cosine(zf, self.buffer.zbuf[0, 0]))
+            self.gate.calibrate(cosine(zf, self.buffer.zbuf[0, 0]))
+            if self.identity is not None:
+                self.identity.observe(zf)
             self._refreshed = True
         if present and self.patches is not None and obj >= p.refresh_obj_threshold and self._drift == 0:
             self.patches.learn(frame, self._reported_box(W, H), p.patch_bar)
+            if self.identity is not None and p.id_follow and self._frame % p.id_follow == 0:
+                self.identity.remember()
         t5 = self._timer()
         self._last_track_seconds = t5 - t0
         self.last_timings = {
@@ -792,26 +801,38 @@ class Bobby2Tracker:
         return passes
 
     def _drifted(self, frame: np.ndarray, W: int, H: int, relocking: bool) -> bool:
-        """True when the patch model has called the tracked box the surround for `patch_drift_frames`
-        frames in a row: the track ends there (the box slid off a target that left the view; the
-        re-lock gate takes over) and those boxes become negatives, so the gate refuses them too."""
+        """True when the tracked box has been doubted `patch_drift_frames` frames in a row: by the patch
+        model (nearer the surround than the target: the box slid off a target that left the view) or,
+        when its patches pass, by the identity check (unlike the operator's view: the box moved onto a
+        look-alike). The track ends there (the re-lock gate takes over) and those boxes become patch
+        negatives, so the gate refuses them too."""
         model, p = self.patches, self.params
         if model is None:
             return False
         patch = None if relocking else patch_of(frame, self._reported_box(W, H))  # a re-lock passed the gate
         sr = model.relative(patch)
-        if sr is None or sr >= p.patch_bar:
+        doubt = sr is not None and sr < p.patch_bar
+        if self.identity is not None:
+            self.identity.last = None  # only this frame's box may be remembered
+        if relocking:
+            self._id_doubt = False
+        elif not doubt and self.identity is not None:
+            if self._frame % p.id_every == 0:  # between runs the last verdict stands
+                self._id_doubt = self.identity.doubts(self.exemplar_features(frame, self._reported_box(W, H)))
+            doubt = self._id_doubt
+        if not doubt:
             self._drift, self._drift_patches = 0, []
             return False
         self._drift += 1
         self._drift_patches.append(patch)
         if self._drift < p.patch_drift_frames:
             return False
-        log.debug("%s: frame %d box nearer the surround than the target for %d frames (Sr %.3f): lost",
-                  self.name, self._frame, self._drift, sr)
-        self.last_refusal = f"patches: box nearer the surround for {self._drift} frames"
+        why = "unlike the operator's view" if self._id_doubt else "nearer the surround"
+        log.debug("%s: frame %d box %s for %d frames (Sr %s): lost", self.name, self._frame, why, self._drift, sr)
+        self.last_refusal = f"patches: box {why} for {self._drift} frames"
         model.add_negatives(self._drift_patches)
         self._drift, self._drift_patches = 0, []
+        self._id_doubt = False
         return True
 
     def _similarity_of(self, frame: np.ndarray, cand: Box, home: HomeLook | None) -> Callable[[], float]:
@@ -870,7 +891,7 @@ class Bobby2Tracker:
             slots = [k for k in range(self.buffer.beta) if self.buffer.zmask[0, k] > 0]
         else:
             slots = [0]
-        return max(_cosine(zf, self.buffer.zbuf[0, k]) for k in slots)
+        return max(cosine(zf, self.buffer.zbuf[0, k]) for k in slots)
 
     def _accept(
         self, prop: Proposal, center: tuple[float, float], scale: float, crop_size: int, W: int, H: int, relocking: bool,
