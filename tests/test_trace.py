@@ -51,6 +51,7 @@ def test_trace_records_every_frame_with_what_the_tracker_said(tmp_path: Path) ->
     assert all(r.present and r.iou > 0.5 and r.lost_frames == 0 for r in early)
     assert all(r.patch_similarity is not None and r.patch_similarity > 0.5 for r in early)
     assert all(r.colour_score is not None and r.colour_bar is not None and r.colour_score >= r.colour_bar for r in early)
+    assert all(r.identity is not None and r.identity_bar is not None and r.identity >= r.identity_bar for r in early)
     hidden = [r for r in rows if r.absent]
     assert sum(not r.present for r in hidden) >= 5  # it says the target went, and the trace shows it
     assert any(r.lost_frames > 0 for r in hidden)

@@ -6,7 +6,7 @@ absent has one of these causes, counted per video over the robust protocol's sta
 - ``refused``: a detection was there and the re-lock gate refused it, split by the gate's reason
   (``motion``: beyond the plausible disc; ``colour``: the surround's colours, also the wide look's
   check; ``appearance``: unlike the buffered views; ``patches``: the patch check, tracker/bobby2/patches.py,
-  also on the frame it ended a track as drifted);
+  also on the frame it or the identity check, tracker/bobby2/identity.py, ended a track as drifted);
 - ``confirming``: a candidate is being confirmed (close looks, a wide window's sighting);
 - ``unseen``: no detection although the target's centre was inside the search window;
 - ``elsewhere``: no detection and the window was somewhere else (the target moved on, the scan
@@ -46,7 +46,7 @@ _REFUSALS = (
     ("colours", "colour"),
     ("wide look", "colour"),
     ("appearance", "appearance"),
-    ("patches", "patches"),  # the patch check's: a re-lock candidate, or the track ended as drifted
+    ("patches", "patches"),  # the patch check's: a re-lock candidate, or the track ended as drifted (also by the identity check)
 )
 _PENDING = ("confirming", "seen in a wide window")
 
@@ -143,7 +143,7 @@ def format_table(rows: Sequence[AbsenceCauses]) -> str:
     """Per video with any absent-called frame, then all: the counts, and TPR."""
     return dev_measure.format_counts(
         rows, AbsenceCauses("all"), _COLUMNS, _HEADS, "TPR", lambda r: r.tpr, lambda r: r.absent_called > 0,
-        "refused = the re-lock gate said no (motion, colour, appearance, patches: also a track the patch check ended); unseen = no detection with the target "
+        "refused = the re-lock gate said no (motion, colour, appearance, patches: also a track the patch or identity check ended); unseen = no detection with the target "
         "in the window; elsewhere = the window was not on it; findable = a normal window centred on the target "
         "would have detected it",
     )
