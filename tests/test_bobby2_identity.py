@@ -62,11 +62,28 @@ def test_bar_follows_the_history_and_doubts_what_is_unlike_the_operator() -> Non
         IdentityCheck(0.9).similarity(_map(target, 0.0))
 
 
+def test_a_slow_change_is_not_doubted_a_sudden_one_is() -> None:
+    """With `recent`, a box below the bar is doubted only if it is unlike the last remembered box too."""
+    rng = np.random.default_rng(1)
+    target = rng.normal(size=16).astype(np.float32)
+    grown = target + 1.5 * rng.normal(size=16).astype(np.float32)  # far from the operator's view
+    check = IdentityCheck(ratio=0.9, recent=0.9)
+    check.reset(_map(target, 0.0), [_map(target + 0.1 * rng.normal(size=16).astype(np.float32), 0.0) for _ in range(8)])
+    assert cosine(grown, target) < check.bar()
+    assert check.doubts(_map(grown, 0.0))  # sudden: unlike the operator's view and the last remembered box
+    below = []
+    for k in range(1, 11):  # the same change, a tenth at a time, each step remembered as tracked
+        assert not check.doubts(_map(target + (k / 10.0) * (grown - target), 0.0)), k
+        below.append(check.last is not None and check.last < check.bar())
+        check.remember()
+    assert any(below)  # the bar alone would have doubted it: the last remembered box kept it
+
+
 def test_identity_params_are_checked() -> None:
     assert build_tracker("bobby2").identity is not None  # on by default
     assert build_tracker("bobby2", bobby2_params={"id_check": 0.0}).identity is None
     assert build_tracker("bobby2", bobby2_params={"patch_check": False}).identity is None
-    for key, value in (("id_check", -0.1), ("id_check", 1.5), ("id_every", 0), ("id_follow", -1)):
+    for key, value in (("id_check", -0.1), ("id_check", 1.5), ("id_every", 0), ("id_follow", -1), ("id_recent", 1.5)):
         with pytest.raises(Bobby2ParamsError, match=key):
             Bobby2Params(**{key: value})
 
@@ -102,9 +119,10 @@ def test_box_moved_onto_another_walker_is_let_go(tmp_path: Path) -> None:
 
 
 def test_growing_target_is_kept() -> None:
-    """wakeboard7 with the first box 10 % to the right: the rider grows 4x14 -> 15x24 px and its
-    cosine with the operator's view falls 0.98 -> 0.80 in 40 frames; the bar follows the remembered
-    boxes, so the track is not ended (with refresh views alone it was, at frame 42)."""
-    off, on = _with_and_without(shared_path("data", "sot") / "wakeboard7", "shift-r")
+    """wakeboard7 with the first box 10 % up and left: the rider grows from 9 to 15 px wide in 8
+    frames and its cosine with the operator's view falls 0.94 -> 0.80, below the bar; like the box
+    remembered a few frames before it stays (0.90-0.98), so the track is not ended (with the bar
+    alone it was, at frame 43, and the rider was lost for the rest of the clip)."""
+    off, on = _with_and_without(shared_path("data", "sot") / "wakeboard7", "shift-ul")
     assert not any("operator's view" in r.refusal for r in on)
     assert sum(r.present for r in on) >= sum(r.present for r in off) - 2

@@ -11,7 +11,10 @@ reported box and asks `doubts`.
 
 The bar follows the target's own history, not a constant: cosines of this kind crowd near 1 and their
 spread differs by target. Calibrated at init on the jittered views of the operator's box, then on every
-buffer refresh (a confident view), a box is doubted below `ratio` x the history's 10 % quantile.
+buffer refresh (a confident view) and every few confidently tracked boxes, a box is below the bar
+under `ratio` x the history's 10 % quantile. Below it, a box is doubted only if it is also unlike the
+last box remembered (a few frames before): wakeboard7's rider, growing from 9 to 15 px wide in 8
+frames, drifts from the operator's view but stays like itself (Bobby2Params.id_recent).
 """
 
 from __future__ import annotations
@@ -46,23 +49,29 @@ def cosine(a: np.ndarray, b: np.ndarray) -> float:
 class IdentityCheck:
     """The operator's view of the target and the bar a tracked box must reach.
 
-    `ratio`: a box is doubted below ratio x the 10 % quantile of the history's cosines. The history
-    holds the jittered init views, every confident refresh view and, with `remember`, the tracked
-    boxes the tracker chose to learn from, so the bar follows a target that grows or turns.
+    `ratio`: a box is below the bar under ratio x the 10 % quantile of the history's cosines with the
+    operator's view. The history holds the jittered init views, every confident refresh view and,
+    with `remember`, the tracked boxes the tracker chose to learn from, so the bar follows a target
+    that grows or turns. `recent` (0 = off): a box below the bar is doubted only if its cosine with
+    the last remembered box is below `recent` too: a look-alike is unlike the target of a few frames
+    ago, a target whose look drifts from the operator's view is not.
     """
 
-    def __init__(self, ratio: float) -> None:
-        self.ratio = ratio
+    def __init__(self, ratio: float, recent: float = 0.0) -> None:
+        self.ratio, self.recent = ratio, recent
         self._operator: np.ndarray | None = None
+        self._recent: np.ndarray | None = None  # the last remembered box's core
         self._history: deque[float] = deque(maxlen=HISTORY)
         self.last: float | None = None  # the last box's cosine (`doubts`), for `remember`
+        self._last_core: np.ndarray | None = None
 
     def reset(self, operator_view: np.ndarray, jittered_views: list[np.ndarray]) -> None:
         """Start from the operator's box: its features and its jittered neighbours' (the first bar)."""
         self._operator = pooled_core(operator_view)
+        self._recent = self._operator
         self._history.clear()
         self._history.extend(self.similarity(v) for v in jittered_views)
-        self.last = None
+        self.last, self._last_core = None, None
 
     def similarity(self, features: np.ndarray) -> float:
         """Cosine of features [1, C, h, w] (pooled core) with the operator's view."""
@@ -81,12 +90,20 @@ class IdentityCheck:
         self._history.append(self.similarity(view))
 
     def remember(self) -> None:
-        """The last box judged (`doubts`) was confidently tracked: its cosine joins the history."""
+        """The last box judged (`doubts`) was confidently tracked: its cosine joins the history and it
+        becomes the `recent` reference."""
         if self.last is not None:
             self._history.append(self.last)
+            self._recent = self._last_core
             self.last = None
 
     def doubts(self, features: np.ndarray) -> bool:
-        """True when the box's features [1, C, h, w] fall below the bar."""
-        self.last = self.similarity(features)
-        return self.last < self.bar()
+        """True when the box's features [1, C, h, w] fall below the bar (and, with `recent`, are unlike
+        the last remembered box too)."""
+        core = pooled_core(features)
+        if self._operator is None:
+            raise RuntimeError("IdentityCheck.doubts before reset")
+        self.last, self._last_core = cosine(core, self._operator), core
+        if self.last >= self.bar():
+            return False
+        return self.recent <= 0 or self._recent is None or cosine(core, self._recent) < self.recent

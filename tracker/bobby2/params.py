@@ -174,18 +174,30 @@ class Bobby2Params:
     `patch_bar`: `patch_drift_frames` doubted frames in a row end the track. It catches a box that
     moved onto a look-alike, which passes objectness, colours and patches (group1_1_pan as-is: 230 of
     444 present frames on another walker without it). Measured 25 Dec on the 97 dev videos, 7 quick
-    starts (AMD EPYC with VNNI), with `id_follow = 5`, minus off: AO +0.001 [-0.004, +0.008], TPR
-    +0.000 [-0.007, +0.009], **TNR +0.021 [+0.009, +0.036]** (0.856 -> 0.878), wrong -0.001 [-0.006,
-    +0.002]. 0.8x: TNR +0.005; 0.95x: TPR -0.053. Its cost: 11.5 MMAC a tracked frame on 47.1 (+24 %)."""
+    starts (AMD EPYC with VNNI), as shipped (`id_follow = 5`, `id_recent = 0.9`), minus off: AO
+    +0.002 [-0.003, +0.008], TPR +0.003 [-0.003, +0.011], **TNR +0.020 [+0.008, +0.034]** (0.856 ->
+    0.876), wrong -0.001 [-0.006, +0.002]. 0.8x: TNR +0.005; 0.95x: TPR -0.053. Its cost: 11.5 MMAC a
+    tracked frame on the track graph's 45.7 (+25 %)."""
     id_every: int = 1
     """Run the identity check every this-many-th frame; between runs its last verdict stands. Every
     second frame halves the cost for TNR +0.018 [+0.007, +0.031], TPR -0.003 (wakeboard7_cut -0.19
-    against -0.12): the knob for a Pi 4 that cannot keep up."""
+    against -0.12; both before `id_recent`): the knob for a Pi 4 that cannot keep up."""
+    id_recent: float = 0.9
+    """A box below the identity bar is doubted only if its cosine with the last remembered box (at
+    most `id_follow` confident frames old) is below this too (0 = the bar alone): a look-alike is
+    unlike the target a few frames ago, a target that grows or turns is not. wakeboard7 from 15
+    starts lost 0.751 -> 0.697 to the bar alone (the rider grows 9 -> 15 px wide in 8 frames, its
+    cosine with the operator's view 0.94 -> 0.80 while with the box 5 frames before it stays
+    0.90-0.98; group1_1_pan's other walker: 0.84-0.88 against the box 5 frames before). Dev, minus the
+    check off: AO +0.002 [-0.003, +0.008], TPR +0.003 [-0.003, +0.011], TNR +0.020 [+0.008, +0.034]
+    (with the bar alone +0.001, +0.000, +0.021); wakeboard7_cut 0.646 -> 0.769 (off 0.770). 0.92:
+    the same pooled figures, wakeboard7_cut 0.689."""
     id_follow: int = 5
     """Every this-many-th confidently tracked frame (the ones the patch model learns from) the box's
     cosine joins the bar's history, so the bar follows a target that grows or turns (0 = refresh views
     only: wakeboard7's rider, growing from 4 to 18 px, fell below the bar: AO 0.770 -> 0.693 with the
-    check, 0.762 with 5; every frame let group1_1_pan's other walker in, every 10th TPR -0.003)."""
+    check, 0.762 with 5; every frame let group1_1_pan's other walker in, every 10th TPR -0.003).
+    The last remembered box is also `id_recent`'s reference."""
     patch_bar: float = 0.45
     """Relative similarity (0..1, 0.5 = as near the surround as the target) a box needs; also the
     bar a tracked box must reach to be learned from. Below it: 1.0 % of on-target frames, 49 % of
@@ -289,6 +301,7 @@ class Bobby2Params:
             "relock_quantile",
             "colour_bar_fraction",
             "patch_bar",
+            "id_recent",
         ):
             v = getattr(self, name)
             if v is not None and not (0.0 <= v <= 1.0):

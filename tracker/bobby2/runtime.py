@@ -427,7 +427,7 @@ class Bobby2Tracker:
         self.colour = ColourModel(bar_fraction=params.colour_bar_fraction)
         self.patches = PatchModel() if params.patch_check else None
         self.identity = (
-            IdentityCheck(params.id_check)
+            IdentityCheck(params.id_check, params.id_recent)
             if params.patch_check and params.id_check > 0
             else None
         )
