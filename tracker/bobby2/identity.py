@@ -23,7 +23,8 @@ from collections import deque
 
 import numpy as np
 
-#: Cosines kept for the bar: about 640 confident frames at the default refresh of every 10th.
+#: Cosines kept for the bar: a refresh every 10th and a remembered box every 5th confident frame
+#: (the defaults) fill it in about 210 frames, 7 s at 30 fps.
 HISTORY = 64
 #: The history's quantile the bar is a fraction of (the target's own low tail, not its typical view).
 QUANTILE = 0.1
