@@ -72,13 +72,20 @@ class IdentityCheck:
         self._recent = self._operator
         self._history.clear()
         self._history.extend(self.similarity(v) for v in jittered_views)
-        self.last, self._last_core = None, None
+        self.forget()
 
     def similarity(self, features: np.ndarray) -> float:
         """Cosine of features [1, C, h, w] (pooled core) with the operator's view."""
+        return self._to_operator(pooled_core(features))
+
+    def _to_operator(self, core: np.ndarray) -> float:
         if self._operator is None:
-            raise RuntimeError("IdentityCheck.similarity before reset")
-        return cosine(pooled_core(features), self._operator)
+            raise RuntimeError("IdentityCheck used before reset")
+        return cosine(core, self._operator)
+
+    def forget(self) -> None:
+        """A new frame: no box judged on it yet, so nothing for `remember` to take."""
+        self.last, self._last_core = None, None
 
     def bar(self) -> float:
         """The cosine a box must reach (0 while there is no history)."""
@@ -96,15 +103,13 @@ class IdentityCheck:
         if self.last is not None:
             self._history.append(self.last)
             self._recent = self._last_core
-            self.last = None
+            self.forget()
 
     def doubts(self, features: np.ndarray) -> bool:
         """True when the box's features [1, C, h, w] fall below the bar (and, with `recent`, are unlike
         the last remembered box too)."""
         core = pooled_core(features)
-        if self._operator is None:
-            raise RuntimeError("IdentityCheck.doubts before reset")
-        self.last, self._last_core = cosine(core, self._operator), core
+        self.last, self._last_core = self._to_operator(core), core
         if self.last >= self.bar():
             return False
         return self.recent <= 0 or self._recent is None or cosine(core, self._recent) < self.recent

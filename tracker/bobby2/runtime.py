@@ -813,7 +813,7 @@ class Bobby2Tracker:
         sr = model.relative(patch)
         doubt = sr is not None and sr < p.patch_bar
         if self.identity is not None:
-            self.identity.last = None  # only this frame's box may be remembered
+            self.identity.forget()  # only this frame's box may be remembered
         if relocking:
             self._id_doubt = False
         elif not doubt and self.identity is not None:
