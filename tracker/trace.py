@@ -148,9 +148,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m tracker.trace",
         description="Run bobby2 once over one video of a non-test split and print what it saw and said on "
-        "every frame (IoU, objectness, patch similarity, colour score, cosine with the operator's view and the "
-        "identity bar, lost frames, search window, why a "
-        "detection was refused); optionally as CSV and as a timeline plot.",
+        "every frame (IoU, objectness, patch similarity, colour score, cosine with the operator's view and "
+        "the identity bar, lost frames, search window, why a detection was refused); optionally as CSV and "
+        "as a timeline plot.",
         epilog="example: python -m tracker.trace --dataset runs/devpan --video Crossing_pan --start tre-1/3 "
         "--set relock_confirm=2 --plot out/crossing.png",
     )
